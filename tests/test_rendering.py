@@ -1,0 +1,373 @@
+"""Tests for tocc_env.rendering: frame layout, colours, GIF writing and input checks."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tocc_env import rendering
+from tocc_env.rendering import RISK_LUT, render_frame, speed_colors, write_gif
+
+SIDE = 10.0
+
+
+def _scene(n: int = 8, n_robots: int = 3):
+    rng = np.random.default_rng(0)
+    density = rng.uniform(0.0, 1.0, (n, n))
+    labels = np.zeros((n, n), dtype=np.int32)
+    labels[:, n // 2 :] = 1
+    positions = rng.uniform(1.0, SIDE - 1.0, (n_robots, 2))
+    speeds = np.linspace(1.0, 2.0, n_robots)
+    return density, labels, positions, speeds
+
+
+def _close(pixel: np.ndarray, color: np.ndarray, tol: int = 3) -> bool:
+    return bool(np.all(np.abs(pixel.astype(int) - np.asarray(color, dtype=int)) <= tol))
+
+
+def _empty_team():
+    return np.zeros((0, 2)), np.zeros(0)
+
+
+# ---------------------------------------------------------------------------
+# layout
+
+
+@pytest.mark.parametrize(("n", "size"), [(8, 64), (7, 100), (50, 16)])
+def test_shape_and_dtype(n, size):
+    density, labels, positions, speeds = _scene(n)
+    img = render_frame(density, labels, positions, speeds, SIDE, size=size)
+    assert img.shape == (size, size, 3)
+    assert img.dtype == np.uint8
+
+
+def test_inputs_not_modified_and_deterministic():
+    density, labels, positions, speeds = _scene()
+    copies = [a.copy() for a in (density, labels, positions, speeds)]
+    a = render_frame(density, labels, positions, speeds, SIDE, size=64)
+    b = render_frame(density, labels, positions, speeds, SIDE, size=64)
+    np.testing.assert_array_equal(a, b)
+    for orig, copy in zip((density, labels, positions, speeds), copies):
+        np.testing.assert_array_equal(orig, copy)
+
+
+def test_field_is_y_up():
+    # density grows with iy (north), so image row 0 must be the brightest.
+    n, size = 4, 64
+    density = np.repeat(np.arange(n, dtype=float)[:, None], n, axis=1)
+    labels = np.zeros((n, n), dtype=np.int32)
+    img = render_frame(density, labels, *_empty_team(), SIDE, size=size)
+    np.testing.assert_array_equal(img[0, 0], RISK_LUT[-1])
+    np.testing.assert_array_equal(img[-1, 0], RISK_LUT[0])
+    # ...and x runs left to right.
+    img = render_frame(density.T.copy(), labels, *_empty_team(), SIDE, size=size)
+    np.testing.assert_array_equal(img[0, -1], RISK_LUT[-1])
+    np.testing.assert_array_equal(img[0, 0], RISK_LUT[0])
+
+
+def test_robot_drawn_top_left_for_small_x_large_y():
+    size = 200
+    density = np.zeros((4, 4))
+    labels = np.zeros((4, 4), dtype=np.int32)
+    positions = np.array([[0.1 * SIDE, 0.9 * SIDE]])
+    speeds = np.array([1.5])
+    img = render_frame(density, labels, positions, speeds, SIDE, size=size)
+    color = speed_colors(speeds)[0]
+    spot = int(0.1 * size)  # row 20 (y = 0.9 side), column 20 (x = 0.1 side)
+    assert _close(img[spot, spot], color)
+    # The vertically mirrored spot holds only the field.
+    np.testing.assert_array_equal(img[size - 1 - spot, spot], RISK_LUT[0])
+    # Only the top-left quadrant was touched.
+    changed = np.any(img != RISK_LUT[0], axis=2)
+    ys, xs = np.nonzero(changed)
+    assert ys.max() < size // 2 and xs.max() < size // 2
+
+
+def test_density_max_sets_colour_scale():
+    density = np.full((4, 4), 2.0)
+    density[0, 0] = 0.5
+    labels = np.zeros((4, 4), dtype=np.int32)
+    img = render_frame(density, labels, *_empty_team(), SIDE, size=32, density_max=1.0)
+    np.testing.assert_array_equal(img[0, 0], RISK_LUT[-1])  # saturates above the scale
+    assert _close(img[-1, 0], RISK_LUT[127], tol=1)  # grid cell (0, 0) is bottom-left
+    zero = render_frame(np.zeros((4, 4)), labels, *_empty_team(), SIDE, size=32)
+    assert np.all(zero == RISK_LUT[0])
+
+
+# ---------------------------------------------------------------------------
+# boundaries
+
+
+def test_vertical_boundary_exactly_between_cells():
+    n, size = 8, 64  # 8 px per grid cell
+    density = np.zeros((n, n))
+    labels = np.zeros((n, n), dtype=np.int32)
+    labels[:, 4:] = 1  # split at x = side/2, i.e. between pixel columns 31 and 32
+    img = render_frame(density, labels, *_empty_team(), SIDE, size=size)
+    line = np.all(img > 200, axis=2)
+    expected = np.zeros((size, size), dtype=bool)
+    expected[:, 31] = True
+    np.testing.assert_array_equal(line, expected)
+    np.testing.assert_array_equal(img[:, 30], np.broadcast_to(RISK_LUT[0], (size, 3)))
+    np.testing.assert_array_equal(img[:, 32], np.broadcast_to(RISK_LUT[0], (size, 3)))
+
+
+def test_horizontal_boundary_follows_y_up():
+    n, size = 8, 64
+    density = np.zeros((n, n))
+    labels = np.zeros((n, n), dtype=np.int32)
+    labels[6:, :] = 1  # the northern quarter: image rows 0..15
+    img = render_frame(density, labels, *_empty_team(), SIDE, size=size)
+    line = np.all(img > 200, axis=2)
+    expected = np.zeros((size, size), dtype=bool)
+    expected[15, :] = True
+    np.testing.assert_array_equal(line, expected)
+
+
+def test_single_owner_has_no_boundaries():
+    density, _, positions, speeds = _scene()
+    labels = np.zeros((8, 8), dtype=np.int32)
+    img = render_frame(density * 0, labels, *_empty_team(), SIDE, size=64)
+    assert np.all(img == RISK_LUT[0])
+
+
+# ---------------------------------------------------------------------------
+# shapes and colours
+
+
+def test_shapes_at_and_beyond_corners_do_not_crash():
+    density, labels, _, _ = _scene()
+    corners = np.array([[0.0, 0.0], [SIDE, SIDE], [0.0, SIDE], [SIDE, 0.0], [-3.0, SIDE + 3.0]])
+    speeds = np.arange(1.0, 6.0)
+    for size in (16, 33, 128):
+        img = render_frame(
+            density,
+            labels,
+            corners,
+            speeds,
+            SIDE,
+            objects=corners,
+            centroids=corners,
+            dispatched=np.ones(5, dtype=bool),
+            accidents=corners,
+            size=size,
+        )
+        assert img.shape == (size, size, 3)
+    # Robots are drawn last, so each corner pixel shows its (clipped) robot.
+    cols = speed_colors(speeds)
+    for (row, col), k in (((0, 0), 2), ((0, -1), 1), ((-1, 0), 0), ((-1, -1), 3)):
+        assert _close(img[row, col], cols[k])
+
+
+def test_speed_colors_ramp():
+    cols = speed_colors(np.array([1.0, 3.0, 2.0]))
+    assert cols.shape == (3, 3) and cols.dtype == np.uint8
+    slow, fast = cols[0].astype(int), cols[1].astype(int)
+    assert slow[2] > slow[0]  # slowest is cool (blue)
+    assert fast[0] > fast[2]  # fastest is warm (red)
+    assert np.abs(slow - fast).sum() > 200
+    same = speed_colors(np.array([2.0, 2.0]))
+    np.testing.assert_array_equal(same[0], same[1])
+    fixed = speed_colors(np.array([1.0]), vmin=1.0, vmax=3.0)
+    np.testing.assert_array_equal(fixed[0], cols[0])
+    assert speed_colors(np.zeros(0)).shape == (0, 3)
+
+
+def test_faster_robot_drawn_in_different_colour():
+    size = 128
+    density = np.zeros((4, 4))
+    labels = np.zeros((4, 4), dtype=np.int32)
+    positions = np.array([[2.5, 5.0], [7.5, 5.0]])
+    speeds = np.array([1.0, 2.0])
+    img = render_frame(density, labels, positions, speeds, SIDE, size=size)
+    slow_px = img[size // 2, size // 4]
+    fast_px = img[size // 2, 3 * size // 4]
+    cols = speed_colors(speeds)
+    assert _close(slow_px, cols[0]) and _close(fast_px, cols[1])
+    assert np.abs(slow_px.astype(int) - fast_px.astype(int)).sum() > 200
+
+
+def test_overlays_draw_where_expected():
+    size = 128
+    density = np.zeros((4, 4))
+    labels = np.zeros((4, 4), dtype=np.int32)
+    positions = np.array([[5.0, 5.0]])
+    speeds = np.array([1.0])
+    base = render_frame(density, labels, positions, speeds, SIDE, size=size)
+
+    def changed(**kw) -> np.ndarray:
+        img = render_frame(density, labels, positions, speeds, SIDE, size=size, **kw)
+        return np.any(img != base, axis=2)
+
+    # Accident X at (2.5, 7.5): centre pixel (32, 32) turns red.
+    diff = changed(accidents=np.array([[2.5, 7.5]]))
+    assert diff[32, 32] and not diff[96, 96]
+    img = render_frame(density, labels, positions, speeds, SIDE, size=size,
+                       accidents=np.array([[2.5, 7.5]]))  # fmt: skip
+    r, g, b = img[32, 32].astype(int)
+    assert r > 180 and g < 90 and b < 90
+    # Object ring at (7.5, 2.5): ring drawn around, centre-right quadrant only.
+    diff = changed(objects=np.array([[7.5, 2.5]]))
+    ys, xs = np.nonzero(diff)
+    assert ys.min() > size // 2 and xs.min() > size // 2
+    # Hollow centroid square: the outline is drawn, its middle is not.
+    diff = changed(centroids=np.array([[2.5, 2.5]]))
+    ys, xs = np.nonzero(diff)
+    assert diff.any() and not diff[96, 32]
+    assert abs(ys.mean() - 96) < 1.5 and abs(xs.mean() - 32) < 1.5
+    # NaN centroids (empty cells) are skipped.
+    assert not changed(centroids=np.array([[np.nan, np.nan]])).any()
+    # A dispatched robot gets a red ring outside its disc.
+    img = render_frame(density, labels, positions, speeds, SIDE, size=size,
+                       dispatched=np.array([True]))  # fmt: skip
+    diff = np.any(img != base, axis=2)
+    assert diff.any() and not diff[64, 64]
+    reds = img[diff].astype(int)
+    assert np.any((reds[:, 0] > 180) & (reds[:, 1] < 90))
+
+
+# ---------------------------------------------------------------------------
+# input validation
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"labels": np.zeros((4, 4), dtype=np.int32)}, "labels"),
+        ({"labels": np.zeros((8, 8))}, "labels"),
+        ({"density": np.zeros(8)}, "density"),
+        ({"density": np.full((8, 8), np.nan)}, "density"),
+        ({"positions": np.zeros((3, 3))}, "positions"),
+        ({"positions": np.array([[1.0, np.nan]] * 3)}, "positions"),
+        ({"positions": np.array([[1.0, np.inf]] * 3)}, "positions"),
+        ({"speeds": np.ones(2)}, "speeds"),
+        ({"speeds": np.array([1.0, np.nan, 1.0])}, "speeds"),
+        ({"side": 0.0}, "side"),
+        ({"side": np.nan}, "side"),
+        ({"size": 8}, "size"),
+        ({"size": 64.0}, "size"),
+        ({"objects": np.zeros((2, 3))}, "objects"),
+        ({"centroids": np.zeros((2, 2))}, "centroids"),
+        ({"dispatched": np.zeros(2, dtype=bool)}, "dispatched"),
+        ({"accidents": np.zeros(3)}, "accidents"),
+        ({"accidents": np.array([[np.nan, 1.0]])}, "accidents"),
+        ({"density_max": 0.0}, "density_max"),
+    ],
+)
+def test_bad_inputs_raise(kwargs, match):
+    density, labels, positions, speeds = _scene()
+    args = {"density": density, "labels": labels, "positions": positions, "speeds": speeds,
+            "side": SIDE}  # fmt: skip
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        render_frame(**args)
+
+
+# ---------------------------------------------------------------------------
+# GIF output
+
+
+def _frames(k: int = 5, size: int = 32) -> list[np.ndarray]:
+    density, labels, _, _ = _scene()
+    speeds = np.array([1.0, 2.0])
+    return [
+        render_frame(density, labels, np.array([[1.0 + i, 5.0], [5.0, 1.0 + i]]), speeds, SIDE,
+                     size=size)  # fmt: skip
+        for i in range(k)
+    ]
+
+
+def test_write_gif_roundtrip(tmp_path):
+    frames = _frames(5, 32)
+    out = write_gif(frames, tmp_path / "sub" / "ep.gif", fps=20)
+    assert out == tmp_path / "sub" / "ep.gif"
+    with Image.open(out) as im:
+        assert im.format == "GIF"
+        assert im.n_frames == 5
+        assert im.size == (32, 32)
+        assert im.info.get("loop") == 0
+        assert im.info.get("duration") == 50
+        im.seek(2)
+        # Palette quantization is lossy but must stay close to the source.
+        err = np.abs(np.asarray(im.convert("RGB"), dtype=int) - frames[2].astype(int))
+        assert err.mean() < 8
+    assert os.listdir(tmp_path / "sub") == ["ep.gif"]  # no temp file left
+
+
+def test_write_gif_is_atomic_on_failure(tmp_path, monkeypatch):
+    target = tmp_path / "ep.gif"
+    write_gif(_frames(2, 16), target)
+    before = target.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(Image.Image, "save", boom)
+    with pytest.raises(OSError, match="disk full"):
+        write_gif(_frames(3, 16), target)
+    assert target.read_bytes() == before
+    assert os.listdir(tmp_path) == ["ep.gif"]
+
+
+@pytest.mark.parametrize(
+    ("frames", "match"),
+    [
+        ([], "empty"),
+        ([np.zeros((16, 16, 3), np.uint8), np.zeros((16, 17, 3), np.uint8)], "frame 1"),
+        ([np.zeros((16, 16, 3), np.uint8), np.zeros((16, 16, 3), np.int64)], "frame 1"),
+        ([np.zeros((16, 16, 3))], "uint8"),
+        ([np.zeros((16, 16), np.uint8)], r"\(H, W, 3\)"),
+    ],
+)
+def test_write_gif_bad_frames(tmp_path, frames, match):
+    with pytest.raises(ValueError, match=match):
+        write_gif(frames, tmp_path / "x.gif")
+    assert os.listdir(tmp_path) == []
+
+
+def test_write_gif_bad_fps(tmp_path):
+    with pytest.raises(ValueError, match="fps"):
+        write_gif(_frames(1, 16), tmp_path / "x.gif", fps=0)
+
+
+# ---------------------------------------------------------------------------
+# human viewer
+
+
+def test_module_import_is_headless_and_viewer_works():
+    # Load the module file on its own (not via the package) in a fresh
+    # interpreter, so nothing else can have pulled matplotlib in.
+    code = textwrap.dedent(
+        f"""
+        import importlib.util, sys, warnings
+        import numpy as np
+        spec = importlib.util.spec_from_file_location("rendering", {str(Path(rendering.__file__))!r})
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        assert "matplotlib" not in sys.modules, "matplotlib imported at module import"
+        warnings.simplefilter("ignore")
+        viewer = mod.HumanViewer("test", pause=0.0)
+        frame = np.zeros((32, 32, 3), np.uint8)
+        assert viewer.show(frame) and viewer.show(frame + 1) and viewer.is_open
+        try:
+            viewer.show(np.zeros((32, 32)))
+            raise SystemExit("no ValueError for a bad frame")
+        except ValueError:
+            pass
+        viewer.close()
+        assert not viewer.is_open and viewer.show(frame) is False
+        print("ok")
+        """
+    )
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "ok"

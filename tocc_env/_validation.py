@@ -1,0 +1,106 @@
+"""Small input checks shared by the scenario, the paths and the envs.
+
+Each raises ``TypeError`` / ``ValueError`` with a message that names the offending value and what
+is allowed, so a user never meets a NaN deep inside numpy instead.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterable
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+
+
+def finite_float(value: Any, name: str, *, minimum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {out}")
+    if minimum is not None and out < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {out}")
+    return out
+
+
+def positive_float(value: Any, name: str) -> float:
+    out = finite_float(value, name)
+    if out <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {out}")
+    return out
+
+
+def positive_int(value: Any, name: str, *, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    out = int(value)
+    if out < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {out}")
+    return out
+
+
+def point(value: Any, name: str) -> tuple[float, float]:
+    try:
+        items = tuple(value)
+    except TypeError:
+        raise TypeError(f"{name} must be a pair (x, y), got {value!r}") from None
+    if len(items) != 2:
+        raise ValueError(f"{name} must be a pair (x, y), got {len(items)} values: {value!r}")
+    return finite_float(items[0], f"{name} x"), finite_float(items[1], f"{name} y")
+
+
+def check_keys(data: dict[str, Any], allowed: Iterable[str], what: str) -> None:
+    """Reject unknown keys, suggesting the closest allowed one (a misspelling is the usual cause)."""
+    allowed = list(allowed)
+    for key in data:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"unknown {what} key {key!r}{hint}; allowed: {sorted(allowed)}")
+
+
+def as_action(action: Any, who: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a float array of ``shape``, or an error naming ``who`` sent it."""
+    try:
+        a = np.asarray(action, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"action for {who} must be numbers of shape {shape}, got {action!r}") from None
+    if a.shape != shape:
+        raise ValueError(f"action for {who} must have shape {shape}, got shape {a.shape}")
+    return a
+
+
+def check_actions(actions: np.ndarray, names: list[str], bound: float) -> np.ndarray:
+    """Reject NaN / inf rows and rows outside [-bound, bound], naming the robots at fault."""
+    bad = ~np.isfinite(actions).all(axis=1)
+    if bad.any():
+        who = [names[i] for i in np.flatnonzero(bad)]
+        raise ValueError(f"action for {who} contains NaN or inf: {actions[bad].tolist()}")
+    out = np.abs(actions).max(axis=1) > bound * (1.0 + 1e-6)
+    if out.any():
+        who = [names[i] for i in np.flatnonzero(out)]
+        raise ValueError(f"action for {who} = {actions[out].tolist()} is outside the action "
+                         f"space [-{bound}, {bound}]² (fractions of each robot's top speed)")
+    return actions
+
+
+def check_positions(positions: Any, scenario: Any) -> np.ndarray:
+    """Robot positions as a float (N, 2) array inside Q, or an error naming the robots at fault."""
+    try:
+        p = np.asarray(positions, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"positions must be an (N, 2) array of numbers, got {positions!r}") from None
+    n = scenario.n_robots
+    if p.shape != (n, 2):
+        raise ValueError(f"positions must have shape ({n}, 2) for the scenario's {n} robots, "
+                         f"got {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError("positions contain NaN or inf")
+    outside = np.flatnonzero(((p < 0) | (p > scenario.side)).any(axis=1))
+    if outside.size:
+        raise ValueError(f"robots {outside.tolist()} are outside Q = [0, {scenario.side}]²: "
+                         f"{p[outside].tolist()}")
+    return p

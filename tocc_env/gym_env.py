@@ -1,0 +1,127 @@
+"""``CoverageEnv``: the centralized Gymnasium env (``tocc_env/Coverage-v0``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tocc_env._validation import as_action, check_actions
+from tocc_env.parallel_env import reset_positions, resolve_scenario
+from tocc_env.scenario import Scenario
+from tocc_env.scenarios import RandomizedFamily
+from tocc_env.simulation import CoverageSim
+
+
+class CoverageEnv(gym.Env):
+    """Time-optimal coverage, one agent commanding the whole robot team.
+
+    ## Description
+    The world of :class:`~tocc_env.parallel_env.TOCCParallelEnv` (generalized Voronoi coverage of
+    a moving risk field by robots of different top speeds, Sun et al. 2022), seen by a single
+    centralized controller.
+
+    ## Action Space
+    ``Box(-1, 1, (N, 2), float32)``: row i is robot i's velocity command as a fraction of its top
+    speed (norm clipped to 1). Unbounded with the scenario field ``saturate=False``. NaN, inf or
+    values outside the box raise ``ValueError``.
+
+    ## Observation Space
+    ``Box(-inf, inf, (N, D), float32)``: the robots' local observations stacked (row i is
+    robot i's vector, entries documented in :class:`~tocc_env.observation.ObservationLayout`).
+
+    ## Rewards
+    −H_t / ``reward_scale`` (default 1e4) after every step.
+
+    ## Starting State
+    As the ParallelEnv: ``options={"positions": P}``, else the scenario's initial positions, else
+    uniform in Q from the seed.
+
+    ## Episode End
+    Truncation at the horizon; no termination.
+
+    ## Info
+    ``time_cost`` (H_t), ``rms_response_time`` (sqrt(H_t/M)), and per robot ``mass`` (N,),
+    ``centroid`` (N, 2), ``cost`` (N,), ``dispatched`` (N,).
+
+    ## Arguments
+    ``gymnasium.make("tocc_env/Coverage-v0", scenario="paper", render_mode=None,
+    reward_scale=1e4, n_neighbors=4, risk_patch=0, **overrides)``; overrides are scenario fields.
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(self, scenario: str | Scenario | RandomizedFamily = "paper",
+                 render_mode: str | None = None, *, reward_scale: float = 1e4,
+                 n_neighbors: int = 4, risk_patch: int = 0, **overrides: Any):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: "
+                             f"{self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+        self.sim = CoverageSim(resolve_scenario(scenario, overrides), reward="team",
+                               reward_scale=reward_scale, n_neighbors=n_neighbors,
+                               risk_patch=risk_patch)
+        n, d = self.sim.n, self.sim.layout.size
+        self._bound = 1.0 if self.sim.scenario.saturate else np.inf
+        self.action_space = spaces.Box(-self._bound, self._bound, (n, 2), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n, d), np.float32)
+        self._names = [f"robot_{i}" for i in range(n)]
+        self._started = False
+        self._viewer = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs = self.sim.reset(self.np_random, reset_positions(options, self.sim))
+        self._started = True
+        return obs, self._info()
+
+    def step(self, action):
+        if not self._started:
+            raise RuntimeError("step() called before reset(): call env.reset() first")
+        a = check_actions(as_action(action, "the team", (self.sim.n, 2)), self._names, self._bound)
+        obs, rewards, truncated = self.sim.step(a)
+        if truncated:
+            self._started = False
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(rewards[0]), False, truncated, self._info()
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        frame = self.sim.frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            from tocc_env.rendering import HumanViewer
+            self._viewer = HumanViewer(title=f"tocc_env: {self.sim.scenario.name}")
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.sim.scenario
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.sim.positions.copy()
+
+    @property
+    def time(self) -> float:
+        return self.sim.time
+
+    def _info(self) -> dict[str, Any]:
+        st = self.sim.stats
+        return {"time_cost": self.sim.time_cost, "rms_response_time": self.sim.rms_response_time,
+                "mass": st.mass.copy(), "centroid": st.centroid.copy(), "cost": st.cost.copy(),
+                "dispatched": self.sim.dispatched.copy()}

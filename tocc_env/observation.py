@@ -1,0 +1,144 @@
+"""The per-robot local observation: what a robot sees of its own generalized Voronoi cell.
+
+:class:`ObservationLayout` names every entry (``layout.slices``), builds the (N, D) float32 block
+for the whole team in one vectorized pass, and decodes it back to SI units (``layout.unpack``), so
+analytic controllers read exactly what the learned agents read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tocc_env._validation import positive_int
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Entries of one robot's observation vector, in order (lengths in brackets).
+
+    =====================  ====  =============================================================
+    name                   size  value (normalized)
+    =====================  ====  =============================================================
+    ``speed``              1     own top speed v_i / max_j v_j
+    ``position``           2     own position p_i / side, in [0, 1]
+    ``centroid_offset``    2     (C_i − p_i) / side, C_i the centroid of the own cell
+    ``centroid_velocity``  2     (C_i(t) − C_i(t−Δ)) / Δ / max_j v_j over the last env step Δ
+    ``mass_share``         1     M_i / Σ_j M_j (the risk mass the robot answers for)
+    ``cost_share``         1     own cell cost / H_t
+    ``neighbors``          4K    K nearest Voronoi neighbours by distance, each
+                                 ((p_j − p_i) / side [2], v_j / v_i [1], mask [1]); zeros and
+                                 mask 0 where there are fewer than K
+    ``elapsed``            1     t / horizon
+    ``dispatched``         1     1 while the robot is away at an accident (phase 2), else 0
+    ``risk_patch``         P²    optional: ψ on a P×P egocentric window of grid cells around
+                                 p_i, zero outside the own cell and outside Q, / max ψ
+    =====================  ====  =============================================================
+    """
+
+    n_neighbors: int = 4
+    patch: int = 0
+    slices: dict[str, slice] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        positive_int(self.n_neighbors, "n_neighbors", minimum=0)
+        positive_int(self.patch, "risk_patch", minimum=0)
+        sizes = [("speed", 1), ("position", 2), ("centroid_offset", 2), ("centroid_velocity", 2),
+                 ("mass_share", 1), ("cost_share", 1), ("neighbors", 4 * self.n_neighbors),
+                 ("elapsed", 1), ("dispatched", 1), ("risk_patch", self.patch * self.patch)]
+        slices, start = {}, 0
+        for name, size in sizes:
+            slices[name] = slice(start, start + size)
+            start += size
+        object.__setattr__(self, "slices", slices)
+
+    @property
+    def size(self) -> int:
+        return self.slices["risk_patch"].stop
+
+    def build(self, *, positions: np.ndarray, speeds: np.ndarray, side: float, horizon: float,
+              time: float, centroids: np.ndarray, prev_centroids: np.ndarray, period: float,
+              mass: np.ndarray, cost: np.ndarray, adjacency: np.ndarray, dispatched: np.ndarray,
+              density: np.ndarray | None = None, labels: np.ndarray | None = None,
+              out: np.ndarray | None = None) -> np.ndarray:
+        """The (N, size) float32 observations of the whole team."""
+        n = len(positions)
+        obs = np.zeros((n, self.size), dtype=np.float32) if out is None else out
+        s = self.slices
+        vmax = speeds.max()
+        obs[:, s["speed"]] = (speeds / vmax)[:, None]
+        obs[:, s["position"]] = positions / side
+        obs[:, s["centroid_offset"]] = (centroids - positions) / side
+        obs[:, s["centroid_velocity"]] = (centroids - prev_centroids) / (period * vmax)
+        total_mass, total_cost = mass.sum(), cost.sum()
+        obs[:, s["mass_share"]] = (mass / total_mass if total_mass > 0 else 0.0)[:, None]
+        obs[:, s["cost_share"]] = (cost / total_cost if total_cost > 0 else 0.0)[:, None]
+        if self.n_neighbors:
+            obs[:, s["neighbors"]] = self._neighbors(positions, speeds, side, adjacency)
+        obs[:, s["elapsed"]] = time / horizon
+        obs[:, s["dispatched"]] = dispatched[:, None]
+        if self.patch:
+            obs[:, s["risk_patch"]] = self._patches(positions, side, density, labels)
+        return obs
+
+    def _neighbors(self, positions: np.ndarray, speeds: np.ndarray, side: float,
+                   adjacency: np.ndarray) -> np.ndarray:
+        n, k = len(positions), self.n_neighbors
+        rel = positions[None, :, :] - positions[:, None, :]          # rel[i, j] = p_j − p_i
+        dist2 = np.where(adjacency, (rel * rel).sum(-1), np.inf)
+        order = np.argsort(dist2, axis=1, kind="stable")[:, :k]
+        rows = np.arange(n)[:, None]
+        block = np.zeros((n, k, 4))
+        m = min(k, n)
+        valid = np.isfinite(dist2[rows, order[:, :m]])
+        block[:, :m, 0:2] = rel[rows, order[:, :m]] / side
+        block[:, :m, 2] = speeds[order[:, :m]] / speeds[:, None]
+        block[:, :m, 3] = 1.0
+        block[:, :m][~valid] = 0.0
+        return block.reshape(n, 4 * k)
+
+    def _patches(self, positions: np.ndarray, side: float, density: np.ndarray,
+                 labels: np.ndarray) -> np.ndarray:
+        res = density.shape[0]
+        p = self.patch
+        offsets = np.arange(p) - (p - 1) / 2.0
+        cells = np.floor(positions / side * res).astype(int).clip(0, res - 1)   # (N, 2) as (ix, iy)
+        ix = np.rint(cells[:, 0, None] + offsets[None, :]).astype(int)          # (N, P)
+        iy = np.rint(cells[:, 1, None] + offsets[None, :]).astype(int)
+        inside = ((ix >= 0) & (ix < res))[:, None, :] & ((iy >= 0) & (iy < res))[:, :, None]
+        cix, ciy = ix.clip(0, res - 1), iy.clip(0, res - 1)
+        values = density[ciy[:, :, None], cix[:, None, :]]                   # (N, P, P) [row=y]
+        own = labels[ciy[:, :, None], cix[:, None, :]] == np.arange(len(positions))[:, None, None]
+        top = density.max()
+        values = np.where(inside & own, values / top if top > 0 else 0.0, 0.0)
+        return values.reshape(len(positions), p * p)
+
+    def unpack(self, obs: np.ndarray, *, side: float, speeds: np.ndarray, horizon: float
+               ) -> dict[str, np.ndarray]:
+        """Decode observations (N, size) — or one robot's (size,) — back to SI units.
+
+        Returns ``speed`` (m/s), ``position`` (m), ``centroid`` (m), ``centroid_offset`` (m),
+        ``centroid_velocity`` (m/s), ``mass_share``, ``cost_share``, ``neighbor_offset`` (m,
+        (…, K, 2)), ``neighbor_speed_ratio``, ``neighbor_mask``, ``elapsed`` (s), ``dispatched``.
+        """
+        o = np.asarray(obs, dtype=float)
+        s = self.slices
+        vmax = float(np.max(speeds))
+        nb = o[..., s["neighbors"]].reshape(o.shape[:-1] + (self.n_neighbors, 4))
+        position = o[..., s["position"]] * side
+        offset = o[..., s["centroid_offset"]] * side
+        return {
+            "speed": o[..., s["speed"]][..., 0] * vmax,
+            "position": position,
+            "centroid": position + offset,
+            "centroid_offset": offset,
+            "centroid_velocity": o[..., s["centroid_velocity"]] * vmax,
+            "mass_share": o[..., s["mass_share"]][..., 0],
+            "cost_share": o[..., s["cost_share"]][..., 0],
+            "neighbor_offset": nb[..., 0:2] * side,
+            "neighbor_speed_ratio": nb[..., 2],
+            "neighbor_mask": nb[..., 3],
+            "elapsed": o[..., s["elapsed"]][..., 0] * horizon,
+            "dispatched": o[..., s["dispatched"]][..., 0],
+        }

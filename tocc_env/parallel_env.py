@@ -1,0 +1,231 @@
+"""``TOCCParallelEnv``: the PettingZoo ParallelEnv shell around :class:`~tocc_env.simulation.CoverageSim`."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from tocc_env._validation import as_action, check_actions, check_keys, check_positions
+from tocc_env.scenario import Scenario
+from tocc_env.scenarios import RandomizedFamily, get as get_preset
+from tocc_env.simulation import CoverageSim
+
+
+def resolve_scenario(scenario: str | Scenario | RandomizedFamily, overrides: dict[str, Any]
+                     ) -> Scenario | RandomizedFamily:
+    """A preset name, a Scenario or a family, with scenario-field ``overrides`` applied."""
+    if isinstance(scenario, str):
+        return get_preset(scenario, **overrides)
+    if isinstance(scenario, Scenario):
+        return scenario.replace(**overrides) if overrides else scenario
+    if isinstance(scenario, RandomizedFamily):
+        if overrides:
+            return RandomizedFamily(scenario.n_robots, {**dict(scenario.changes), **overrides})
+        return scenario
+    raise TypeError(f"scenario must be a preset name ('paper', 'randomized'), a Scenario or a "
+                    f"RandomizedFamily, got {type(scenario).__name__}")
+
+
+def reset_positions(options: dict | None, sim: CoverageSim) -> np.ndarray | None:
+    """Start positions from ``options={"positions": (N, 2)}``; other keys are ignored with a warning
+    (PettingZoo's API test passes arbitrary ones)."""
+    if not options:
+        return None
+    unknown = sorted(set(options) - {"positions"})
+    if unknown:
+        warnings.warn(f"ignoring unknown reset options {unknown}; supported: ['positions']",
+                      stacklevel=3)
+    if "positions" not in options:
+        return None
+    return check_positions(options["positions"], sim.scenario)
+
+
+class TOCCParallelEnv(ParallelEnv):
+    """Time-optimal coverage of a moving risk field by robots of different top speeds.
+
+    ## Description
+    N single-integrator robots ṗ_i = u_i + d(t) with top speeds v_i cover the square Q = [0, side]²
+    whose risk density ψ(q, t) = φ + Σ_j A_j exp(−‖q − m_j(t)‖²/2σ_j²) moves with objects. Q is
+    split by the *generalized Voronoi partition*: each point belongs to the robot that reaches it
+    first, V_i = {q : ‖p_i − q‖/v_i ≤ ‖p_j − q‖/v_j}. The team minimizes the time-cost metric
+    H_t = Σ_i ∫_{V_i} (‖p_i − q‖/v_i)² ψ dq (Sun et al., Sensors 2022, eq. 3); H_t / M is the mean
+    squared time to reach an accident drawn from ψ. Agents are ``robot_0`` … ``robot_{N-1}``.
+
+    ## Action Space
+    Per robot ``Box(-1, 1, (2,), float32)``: the velocity command as a fraction of v_i; its norm
+    is clipped to 1 (‖u_i‖ ≤ v_i). With the scenario field ``saturate=False`` the box is unbounded
+    (the paper's unsaturated controller). Actions outside the box, NaN or inf raise ``ValueError``.
+
+    ## Observation Space
+    Per robot a float32 vector of its local Voronoi-cell view, documented entry by entry in
+    :class:`~tocc_env.observation.ObservationLayout` (``env.layout``): own speed, position,
+    centroid offset C_i − p_i, centroid velocity over the last step, mass and cost shares, the K
+    nearest Voronoi neighbours (relative position, speed ratio, mask), elapsed fraction, the
+    dispatched flag, and optionally a P×P egocentric risk patch masked to the own cell.
+    ``env.layout.unpack(obs, ...)`` decodes it to SI units.
+
+    ## Rewards (``reward=``, divided by ``reward_scale``, default 1e4)
+    - ``"team"`` (default): every robot gets −H_t.
+    - ``"marginal"``: robot i gets the time cost it saves the team, H_t(without i) − H_t =
+      Σ_{q∈V_i} (t_second(q)² − t_i(q)²) ψ(q) dA, a difference reward: local, and aligned with H_t
+      for robot i's own action (H_t(without i) does not depend on p_i).
+    - ``"cell"``: −(own cell cost). Misaligned: a robot lowers its own cost by ceding area to its
+      neighbours; a prototype PPO trained on it ended worse than robots standing still.
+
+    ## Starting State
+    ``reset(options={"positions": P})`` with P of shape (N, 2), else the scenario's
+    ``initial_positions``, else uniform in Q from the reset seed. A
+    :class:`~tocc_env.scenarios.RandomizedFamily` draws a new world at every reset.
+
+    ## Episode End
+    No termination; every agent is truncated at the horizon (``scenario.max_steps`` steps).
+
+    ## Info
+    ``infos[agent]``: ``mass``, ``centroid``, ``cost`` of its cell, the team's ``time_cost`` H_t
+    and ``rms_response_time`` sqrt(H_t/M), and ``dispatched``.
+
+    ## Arguments
+    ``tocc_env.parallel_env(scenario="paper", render_mode=None, *, reward="team",
+    reward_scale=1e4, n_neighbors=4, risk_patch=0, **overrides)``; ``overrides`` are scenario
+    fields (``dt=0.05``, ``speeds=[10.0] * 8`` …).
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "tocc_coverage_v0",
+                "is_parallelizable": True, "render_fps": 20}
+
+    def __init__(self, scenario: str | Scenario | RandomizedFamily = "paper",
+                 render_mode: str | None = None, *, reward: str = "team", reward_scale: float = 1e4,
+                 n_neighbors: int = 4, risk_patch: int = 0, **overrides: Any):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: "
+                             f"{self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+        self.sim = CoverageSim(resolve_scenario(scenario, overrides), reward=reward,
+                               reward_scale=reward_scale, n_neighbors=n_neighbors,
+                               risk_patch=risk_patch)
+        self.layout = self.sim.layout
+        n = self.sim.n
+        self.possible_agents = [f"robot_{i}" for i in range(n)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        bound = 1.0 if self.sim.scenario.saturate else np.inf
+        self._bound = bound
+        obs_space = spaces.Box(-np.inf, np.inf, (self.layout.size,), np.float32)
+        act_space = spaces.Box(-bound, bound, (2,), np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, (self.sim.state_size(),), np.float32)
+        self._np_random, _ = seeding.np_random(None)
+        self._started = False
+        self._viewer = None
+
+    # ---- PettingZoo API -------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._agent_index(agent, "observation_space")
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        self._agent_index(agent, "action_space")
+        return self.action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._np_random, _ = seeding.np_random(seed)
+        obs = self.sim.reset(self._np_random, reset_positions(options, self.sim))
+        self.agents = list(self.possible_agents)
+        self._started = True
+        return self._obs_dict(obs), self._infos()
+
+    def step(self, actions: dict[str, Any]):
+        if not self._started:
+            raise RuntimeError("step() called before reset(): call env.reset() first")
+        if not self.agents:
+            raise RuntimeError("the episode is over (all agents truncated): call env.reset()")
+        obs, rewards, truncated = self.sim.step(self._action_array(actions))
+        agents = self.agents
+        obs_d = self._obs_dict(obs)
+        rew_d = {a: float(rewards[i]) for i, a in enumerate(agents)}
+        term_d = {a: False for a in agents}
+        trunc_d = {a: truncated for a in agents}
+        infos = self._infos()
+        if truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs_d, rew_d, term_d, trunc_d, infos
+
+    def state(self) -> np.ndarray:
+        if not self._started:
+            raise RuntimeError("state() called before reset()")
+        return self.sim.state()
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        if not self._started:
+            raise RuntimeError("render() called before reset()")
+        frame = self.sim.frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            from tocc_env.rendering import HumanViewer
+            self._viewer = HumanViewer(title=f"tocc_env: {self.scenario.name}")
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+    # ---- public state ---------------------------------------------------------------------------
+    @property
+    def scenario(self) -> Scenario:
+        return self.sim.scenario
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.sim.positions.copy()
+
+    @property
+    def time(self) -> float:
+        return self.sim.time
+
+    @property
+    def accident_log(self) -> list:
+        """Accidents of the episode so far (phase 2; empty when ``accident_rate`` is 0)."""
+        return self.sim.accident_log
+
+    # ---- helpers --------------------------------------------------------------------------------
+    def _agent_index(self, agent: str, where: str) -> int:
+        try:
+            return self._index[agent]
+        except (KeyError, TypeError):
+            raise ValueError(f"{where}: unknown agent {agent!r}; agents are "
+                             f"{self.possible_agents[0]} … {self.possible_agents[-1]}") from None
+
+    def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self) -> dict[str, dict[str, Any]]:
+        return {a: self.sim.robot_info(i) for i, a in enumerate(self.possible_agents)}
+
+    def _action_array(self, actions: dict[str, Any]) -> np.ndarray:
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
+        if len(actions) != len(self.agents) or actions.keys() != self._index.keys():
+            check_keys(actions, self.agents, "agent")
+            missing = [a for a in self.agents if a not in actions]
+            raise ValueError(f"missing actions for agents {missing}; every live agent must act")
+        arr = np.empty((len(self.agents), 2))
+        for a, i in self._index.items():
+            arr[i] = as_action(actions[a], a, (2,))
+        return check_actions(arr, self.possible_agents, self._bound)

@@ -1,0 +1,122 @@
+"""The time-varying risk density ψ(q, t) = φ + Σ_j A_j exp(−‖q − m_j(t)‖² / 2σ_j²).
+
+``RiskField`` evaluates ψ on the midpoint grid (separable Gaussians: two 1-D exponentials and an
+outer product per object), pointwise, and samples points from ψ exactly (for accidents).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tocc_env._validation import check_keys, finite_float, positive_float
+from tocc_env.paths import Path, path_from_dict, path_to_dict
+
+
+@dataclass(frozen=True)
+class RiskObject:
+    """A moving object adding ``amplitude·exp(−‖q − m(t)‖² / (2 sigma²))`` to the risk density."""
+
+    amplitude: float
+    sigma: float
+    path: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "amplitude", finite_float(self.amplitude, "object amplitude", minimum=0.0))
+        object.__setattr__(self, "sigma", positive_float(self.sigma, "object sigma"))
+        if isinstance(self.path, dict):
+            object.__setattr__(self, "path", path_from_dict(self.path))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RiskObject:
+        check_keys(data, ("amplitude", "sigma", "path"), "object")
+        missing = {"amplitude", "sigma", "path"} - set(data)
+        if missing:
+            raise ValueError(f"object is missing {sorted(missing)}")
+        return cls(data["amplitude"], data["sigma"], path_from_dict(data["path"]))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"amplitude": self.amplitude, "sigma": self.sigma, "path": path_to_dict(self.path)}
+
+
+def _normal_cdf(z: float) -> float:
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+class RiskField:
+    """ψ of one scenario on its ``resolution × resolution`` midpoint grid over ``[0, side]²``."""
+
+    def __init__(self, side: float, resolution: int, base_risk: float, objects: tuple[RiskObject, ...]):
+        self.side = float(side)
+        self.resolution = int(resolution)
+        self.base_risk = float(base_risk)
+        self.objects = tuple(objects)
+        h = self.side / self.resolution
+        self.cell_area = h * h
+        self.axis = (np.arange(self.resolution) + 0.5) * h
+        self._amplitudes = np.array([o.amplitude for o in self.objects], dtype=float)
+        self._inv_two_sigma2 = np.array([0.5 / (o.sigma * o.sigma) for o in self.objects], dtype=float)
+
+    def centers(self, t: float) -> np.ndarray:
+        """(M, 2) object centres m_j(t)."""
+        if not self.objects:
+            return np.zeros((0, 2))
+        return np.array([o.path.position(t, self.side) for o in self.objects], dtype=float)
+
+    def grid(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """ψ at the grid cell centres, shape (n, n) indexed ``[iy, ix]``."""
+        n = self.resolution
+        if out is None:
+            out = np.empty((n, n))
+        out.fill(self.base_risk)
+        for (cx, cy), amp, k in zip(self.centers(t), self._amplitudes, self._inv_two_sigma2):
+            gx = np.exp(-k * (self.axis - cx) ** 2)
+            gy = amp * np.exp(-k * (self.axis - cy) ** 2)
+            out += gy[:, None] * gx[None, :]
+        return out
+
+    def at(self, points: np.ndarray, t: float) -> np.ndarray:
+        """ψ at arbitrary points (K, 2)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        out = np.full(len(pts), self.base_risk)
+        for (cx, cy), amp, k in zip(self.centers(t), self._amplitudes, self._inv_two_sigma2):
+            out += amp * np.exp(-k * ((pts[:, 0] - cx) ** 2 + (pts[:, 1] - cy) ** 2))
+        return out
+
+    def component_masses(self, t: float) -> np.ndarray:
+        """Exact mass over Q of the base risk and of each object (erf), shape (1 + M,)."""
+        masses = [self.base_risk * self.side * self.side]
+        for (cx, cy), obj in zip(self.centers(t), self.objects):
+            s = obj.sigma
+            px = _normal_cdf((self.side - cx) / s) - _normal_cdf(-cx / s)
+            py = _normal_cdf((self.side - cy) / s) - _normal_cdf(-cy / s)
+            masses.append(obj.amplitude * 2.0 * math.pi * s * s * px * py)
+        return np.array(masses)
+
+    def sample(self, rng: np.random.Generator, t: float, count: int) -> np.ndarray:
+        """``count`` points drawn exactly from ψ(·, t) restricted to Q, shape (count, 2).
+
+        ψ is a mixture of a uniform part and truncated Gaussians; pick a component by its mass,
+        then draw from it (rejection per axis, which accepts with the component's own in-Q mass).
+        """
+        weights = self.component_masses(t)
+        total = weights.sum()
+        if not total > 0.0:
+            raise ValueError("the risk density has zero mass: no accident can be drawn from it")
+        comp = rng.choice(len(weights), size=count, p=weights / total)
+        out = rng.uniform(0.0, self.side, size=(count, 2))
+        centers = self.centers(t)
+        for j in range(1, len(weights)):
+            idx = np.flatnonzero(comp == j)
+            sigma = self.objects[j - 1].sigma
+            for axis in (0, 1):
+                todo = idx
+                while todo.size:
+                    draw = rng.normal(centers[j - 1, axis], sigma, size=todo.size)
+                    ok = (draw >= 0.0) & (draw <= self.side)
+                    out[todo[ok], axis] = draw[ok]
+                    todo = todo[~ok]
+        return out

@@ -1,0 +1,203 @@
+"""``Scenario``: what the world is (area, robots, risk field, disturbance, timing), validated.
+
+A scenario is a frozen dataclass. Build one from keywords, from a dict or a TOML file (unknown keys
+are rejected with the closest allowed name), or from a preset in :mod:`tocc_env.scenarios`;
+``scenario.replace(**changes)`` returns a validated copy.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field, fields, replace as _dc_replace
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+
+from tocc_env._validation import (
+    check_keys, finite_float, point, positive_float, positive_int,
+)
+from tocc_env.risk import RiskObject
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A time-optimal coverage task.
+
+    Fields:
+        name: label used in tables and file names.
+        side: side of the square area Q = [0, side]², m.
+        speeds: top speed v_i of each robot, m/s (one entry per robot; N = len(speeds)).
+        initial_positions: (N, 2) start positions in Q, or ``None`` to draw them uniformly in Q
+            from the env's seed at every reset.
+        base_risk: the constant risk φ(q).
+        objects: the moving risk objects (:class:`~tocc_env.risk.RiskObject`).
+        disturbance: amplitude A of the input disturbance d(t) = A·(sin ωt, cos ωt), m/s.
+        disturbance_frequency: ω, rad/s.
+        rho: the bound ρ > ‖d‖ known to robust controllers, m/s.
+        dt: control period, s (the simulator's step; the partition is recomputed every env step).
+        frame_skip: control periods per env step (action repeat); an env step lasts dt·frame_skip.
+        horizon: episode length, s (a whole number of env steps).
+        resolution: grid cells per side of the midpoint quadrature grid.
+        saturate: clip ‖u_i‖ to v_i (actions are fractions of v_i in [-1, 1]); ``False`` gives an
+            unbounded action space, the paper's unsaturated setting.
+        accident_rate: Poisson rate of accidents, 1/s (0 = phase 1 only).
+        dwell_time: time a dispatched robot stays at an accident site, s.
+        dispatch_in_partition: keep a dispatched robot in the partition while it is away.
+    """
+
+    speeds: tuple[float, ...]
+    name: str = "custom"
+    side: float = 100.0
+    initial_positions: tuple[tuple[float, float], ...] | None = None
+    base_risk: float = 0.1
+    objects: tuple[RiskObject, ...] = ()
+    disturbance: float = 0.0
+    disturbance_frequency: float = 1.0
+    rho: float = 1.2
+    dt: float = 0.01
+    frame_skip: int = 1
+    horizon: float = 60.0
+    resolution: int = 100
+    saturate: bool = True
+    accident_rate: float = 0.0
+    dwell_time: float = 5.0
+    dispatch_in_partition: bool = False
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        if not isinstance(self.name, str):
+            raise TypeError(f"scenario name must be a string, got {self.name!r}")
+        set_(self, "side", positive_float(self.side, "side"))
+        if isinstance(self.speeds, (str, bytes)) or not hasattr(self.speeds, "__iter__"):
+            raise TypeError(f"speeds must be a sequence of numbers (m/s), got {self.speeds!r}")
+        speeds = tuple(positive_float(v, f"speeds[{i}]") for i, v in enumerate(self.speeds))
+        if not speeds:
+            raise ValueError("speeds must list at least one robot")
+        set_(self, "speeds", speeds)
+        if self.initial_positions is not None:
+            pos = tuple(point(p, f"initial_positions[{i}]") for i, p in enumerate(self.initial_positions))
+            if len(pos) != len(speeds):
+                raise ValueError(f"initial_positions has {len(pos)} entries but there are "
+                                 f"{len(speeds)} robots (one per entry of speeds)")
+            for i, (x, y) in enumerate(pos):
+                if not (0.0 <= x <= self.side and 0.0 <= y <= self.side):
+                    raise ValueError(f"initial_positions[{i}] = ({x}, {y}) is outside Q = [0, {self.side}]²")
+            set_(self, "initial_positions", pos)
+        set_(self, "base_risk", finite_float(self.base_risk, "base_risk", minimum=0.0))
+        objs = tuple(RiskObject.from_dict(o) if isinstance(o, dict) else o for o in self.objects)
+        for i, o in enumerate(objs):
+            if not isinstance(o, RiskObject):
+                raise TypeError(f"objects[{i}] must be a RiskObject or a dict, got {o!r}")
+        set_(self, "objects", objs)
+        set_(self, "disturbance", finite_float(self.disturbance, "disturbance", minimum=0.0))
+        set_(self, "disturbance_frequency",
+             finite_float(self.disturbance_frequency, "disturbance_frequency"))
+        set_(self, "rho", positive_float(self.rho, "rho"))
+        set_(self, "dt", positive_float(self.dt, "dt"))
+        set_(self, "frame_skip", positive_int(self.frame_skip, "frame_skip"))
+        set_(self, "horizon", positive_float(self.horizon, "horizon"))
+        set_(self, "resolution", positive_int(self.resolution, "resolution", minimum=2))
+        for flag in ("saturate", "dispatch_in_partition"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise TypeError(f"{flag} must be a bool, got {getattr(self, flag)!r}")
+            set_(self, flag, bool(getattr(self, flag)))
+        set_(self, "accident_rate", finite_float(self.accident_rate, "accident_rate", minimum=0.0))
+        set_(self, "dwell_time", finite_float(self.dwell_time, "dwell_time", minimum=0.0))
+        steps = self.horizon / self.step_period
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
+            raise ValueError(f"horizon ({self.horizon} s) must be a positive whole number of env steps "
+                             f"of dt·frame_skip = {self.step_period} s")
+
+    # ---- derived quantities -------------------------------------------------------------------
+    @property
+    def n_robots(self) -> int:
+        return len(self.speeds)
+
+    @property
+    def step_period(self) -> float:
+        """Duration of one env step, dt·frame_skip, s."""
+        return self.dt * self.frame_skip
+
+    @property
+    def max_steps(self) -> int:
+        """Env steps per episode."""
+        return int(round(self.horizon / self.step_period))
+
+    @property
+    def speeds_array(self) -> np.ndarray:
+        return np.array(self.speeds, dtype=float)
+
+    @property
+    def risk(self):
+        """The scenario's :class:`~tocc_env.risk.RiskField` (built once)."""
+        if "risk" not in self._cache:
+            from tocc_env.risk import RiskField
+            self._cache["risk"] = RiskField(self.side, self.resolution, self.base_risk, self.objects)
+        return self._cache["risk"]
+
+    def disturbance_at(self, t: float) -> np.ndarray:
+        """d(t), the same for every robot, m/s."""
+        w = self.disturbance_frequency
+        return self.disturbance * np.array([math.sin(w * t), math.cos(w * t)])
+
+    def disturbance_displacement(self, t: float, duration: float) -> np.ndarray:
+        """∫_t^{t+duration} d(τ) dτ in closed form (exact zero-order-hold integration)."""
+        a, w = self.disturbance, self.disturbance_frequency
+        if a == 0.0:
+            return np.zeros(2)
+        if w == 0.0:
+            return a * duration * np.array([0.0, 1.0])
+        return (a / w) * np.array([math.cos(w * t) - math.cos(w * (t + duration)),
+                                   math.sin(w * (t + duration)) - math.sin(w * t)])
+
+    # ---- construction -------------------------------------------------------------------------
+    def replace(self, **changes: Any) -> Scenario:
+        """A validated copy with ``changes`` applied (unknown field names raise ``ValueError``)."""
+        check_keys(changes, field_names(), "scenario")
+        return _dc_replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Scenario:
+        if not isinstance(data, dict):
+            raise TypeError(f"a scenario dict is expected, got {type(data).__name__}")
+        check_keys(data, field_names(), "scenario")
+        if "speeds" not in data:
+            raise ValueError("scenario needs 'speeds' (one top speed per robot, m/s)")
+        body = dict(data)
+        body["objects"] = tuple(RiskObject.from_dict(o) for o in body.get("objects", ()))
+        if body.get("initial_positions") is not None:
+            body["initial_positions"] = tuple(tuple(p) for p in body["initial_positions"])
+        return cls(**body)
+
+    @classmethod
+    def from_toml(cls, path: str | FilePath) -> Scenario:
+        """Read a scenario from a TOML file (top-level keys are the fields; objects as ``[[objects]]``)."""
+        if sys.version_info >= (3, 11):
+            import tomllib
+        else:  # pragma: no cover
+            import tomli as tomllib
+        with open(path, "rb") as fh:
+            return cls.from_dict(tomllib.load(fh))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (JSON-safe) that ``from_dict`` reads back to an equal scenario."""
+        out: dict[str, Any] = {}
+        for name in field_names():
+            value = getattr(self, name)
+            if name == "objects":
+                value = [o.to_dict() for o in value]
+            elif name == "speeds":
+                value = list(value)
+            elif name == "initial_positions" and value is not None:
+                value = [list(p) for p in value]
+            if value is None:
+                continue
+            out[name] = value
+        return out
+
+
+def field_names() -> list[str]:
+    return [f.name for f in fields(Scenario) if f.init]

@@ -1,0 +1,146 @@
+"""``CoverageSim``: the array-level core shared by the PettingZoo and Gymnasium shells.
+
+It holds the state (positions, time, the current partition), advances it by one env step from an
+(N, 2) action array, and produces the (N, D) observation block, the (N,) rewards and per-robot
+statistics. The env classes only translate to and from their APIs (dicts, spaces, seeding).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from tocc_env._validation import positive_float
+from tocc_env.dynamics import commanded_velocity, integrate
+from tocc_env.observation import ObservationLayout
+from tocc_env.partition import CellStats, partition
+from tocc_env.scenario import Scenario
+from tocc_env.scenarios import RandomizedFamily
+
+REWARDS = ("team", "marginal", "cell")
+
+
+class CoverageSim:
+    """One coverage world: scenario (or a family resampled at reset), state, partition, rewards."""
+
+    def __init__(self, scenario: Scenario | RandomizedFamily, *, reward: str = "team",
+                 reward_scale: float = 1e4, n_neighbors: int = 4, risk_patch: int = 0):
+        if not isinstance(scenario, (Scenario, RandomizedFamily)):
+            raise TypeError(f"scenario must be a Scenario, a RandomizedFamily or a preset name, "
+                            f"got {scenario!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; allowed: {list(REWARDS)}")
+        self.family = scenario if isinstance(scenario, RandomizedFamily) else None
+        self.scenario: Scenario = (scenario.sample(np.random.default_rng(0)) if self.family
+                                   else scenario)
+        if reward == "marginal" and self.scenario.n_robots < 2:
+            raise ValueError("reward='marginal' needs at least 2 robots (it is H_t without the "
+                             "robot minus H_t)")
+        self.reward = reward
+        self.reward_scale = positive_float(reward_scale, "reward_scale")
+        self.layout = ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch)
+        self.n = self.scenario.n_robots
+        self.positions = np.zeros((self.n, 2))
+        self.time = 0.0
+        self.steps = 0
+        self.stats: CellStats | None = None
+        self.density: np.ndarray | None = None
+        self._prev_centroids = np.zeros((self.n, 2))
+        self.dispatched = np.zeros(self.n, dtype=bool)
+        self.velocity = np.zeros((self.n, 2))
+        self.accident_log: list = []
+
+    # ---- state transitions ---------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, positions: np.ndarray | None = None) -> np.ndarray:
+        if self.family is not None:
+            self.scenario = self.family.sample(rng)
+        sc = self.scenario
+        if positions is not None:
+            self.positions = np.array(positions, dtype=float)
+        elif sc.initial_positions is None:
+            self.positions = rng.uniform(0.0, sc.side, size=(self.n, 2))
+        else:
+            self.positions = np.array(sc.initial_positions, dtype=float)
+        self.time, self.steps = 0.0, 0
+        self.dispatched[:] = False
+        self._speeds = sc.speeds_array
+        self.density = np.empty((sc.resolution, sc.resolution))
+        self._update_partition()
+        self._prev_centroids = self.stats.centroid.copy()
+        return self.observations()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Advance one env step under ``actions`` (N, 2), fractions of each robot's top speed."""
+        sc = self.scenario
+        period = sc.step_period
+        self.velocity = commanded_velocity(actions, self._speeds, sc.saturate)
+        self.positions = integrate(self.positions, self.velocity, sc, self.time, period)
+        self.steps += 1
+        # Whole steps times the period, not a running sum, so t stays exact over long episodes.
+        self.time = self.steps * period
+        self._prev_centroids = self.stats.centroid
+        self._update_partition()
+        return self.observations(), self.rewards(), self.steps >= sc.max_steps
+
+    def _update_partition(self) -> None:
+        sc = self.scenario
+        sc.risk.grid(self.time, out=self.density)
+        self.stats = partition(self.positions, self._speeds, self.density, sc.side,
+                               marginal=self.reward == "marginal")
+
+    # ---- outputs -------------------------------------------------------------------------------
+    def observations(self) -> np.ndarray:
+        sc, st = self.scenario, self.stats
+        return self.layout.build(
+            positions=self.positions, speeds=self._speeds, side=sc.side, horizon=sc.horizon,
+            time=self.time, centroids=st.centroid, prev_centroids=self._prev_centroids,
+            period=sc.step_period, mass=st.mass, cost=st.cost, adjacency=st.adjacency,
+            dispatched=self.dispatched, density=self.density, labels=st.labels)
+
+    def rewards(self) -> np.ndarray:
+        st = self.stats
+        if self.reward == "team":
+            return np.full(self.n, -st.time_cost / self.reward_scale)
+        if self.reward == "marginal":
+            return st.marginal / self.reward_scale
+        return -st.cost / self.reward_scale
+
+    @property
+    def time_cost(self) -> float:
+        return self.stats.time_cost
+
+    @property
+    def rms_response_time(self) -> float:
+        """sqrt(H_t / M): the RMS time for the first robot to reach an accident drawn from ψ."""
+        m = self.stats.total_mass
+        return float(np.sqrt(self.stats.time_cost / m)) if m > 0 else 0.0
+
+    def robot_info(self, i: int) -> dict[str, Any]:
+        st = self.stats
+        return {"mass": float(st.mass[i]), "centroid": st.centroid[i].copy(),
+                "cost": float(st.cost[i]), "time_cost": self.time_cost,
+                "rms_response_time": self.rms_response_time, "dispatched": bool(self.dispatched[i])}
+
+    def frame(self, size: int = 512) -> np.ndarray:
+        """An RGB picture of the current state (risk field, cells, robots, objects)."""
+        from tocc_env.rendering import render_frame
+        sc, st = self.scenario, self.stats
+        return render_frame(self.density, st.labels, self.positions, self._speeds, sc.side,
+                            objects=sc.risk.centers(self.time), centroids=st.centroid,
+                            dispatched=self.dispatched, size=size)
+
+    def state(self) -> np.ndarray:
+        """Global state for centralized critics: see :meth:`state_size`."""
+        sc, st = self.scenario, self.stats
+        mass = st.mass / st.total_mass if st.total_mass > 0 else np.zeros(self.n)
+        return np.concatenate([
+            (self.positions / sc.side).ravel(), self._speeds / self._speeds.max(),
+            ((st.centroid - self.positions) / sc.side).ravel(), mass,
+            self.dispatched.astype(float), [self.time / sc.horizon],
+        ]).astype(np.float32)
+
+    def state_size(self) -> int:
+        """positions (2N) + speed ratios (N) + centroid offsets (2N) + mass shares (N) +
+        dispatched flags (N) + elapsed fraction (1)."""
+        return 7 * self.n + 1
