@@ -132,9 +132,8 @@ def test_horizontal_boundary_follows_y_up():
 
 
 def test_single_owner_has_no_boundaries():
-    density, _, positions, speeds = _scene()
     labels = np.zeros((8, 8), dtype=np.int32)
-    img = render_frame(density * 0, labels, *_empty_team(), SIDE, size=64)
+    img = render_frame(np.zeros((8, 8)), labels, *_empty_team(), SIDE, size=64)
     assert np.all(img == RISK_LUT[0])
 
 
@@ -209,8 +208,9 @@ def test_overlays_draw_where_expected():
     # Accident X at (2.5, 7.5): centre pixel (32, 32) turns red.
     diff = changed(accidents=np.array([[2.5, 7.5]]))
     assert diff[32, 32] and not diff[96, 96]
-    img = render_frame(density, labels, positions, speeds, SIDE, size=size,
-                       accidents=np.array([[2.5, 7.5]]))  # fmt: skip
+    img = render_frame(
+        density, labels, positions, speeds, SIDE, size=size, accidents=np.array([[2.5, 7.5]])
+    )
     r, g, b = img[32, 32].astype(int)
     assert r > 180 and g < 90 and b < 90
     # Object ring at (7.5, 2.5): ring drawn around, centre-right quadrant only.
@@ -225,8 +225,9 @@ def test_overlays_draw_where_expected():
     # NaN centroids (empty cells) are skipped.
     assert not changed(centroids=np.array([[np.nan, np.nan]])).any()
     # A dispatched robot gets a red ring outside its disc.
-    img = render_frame(density, labels, positions, speeds, SIDE, size=size,
-                       dispatched=np.array([True]))  # fmt: skip
+    img = render_frame(
+        density, labels, positions, speeds, SIDE, size=size, dispatched=np.array([True])
+    )
     diff = np.any(img != base, axis=2)
     assert diff.any() and not diff[64, 64]
     reds = img[diff].astype(int)
@@ -263,8 +264,13 @@ def test_overlays_draw_where_expected():
 )
 def test_bad_inputs_raise(kwargs, match):
     density, labels, positions, speeds = _scene()
-    args = {"density": density, "labels": labels, "positions": positions, "speeds": speeds,
-            "side": SIDE}  # fmt: skip
+    args = {
+        "density": density,
+        "labels": labels,
+        "positions": positions,
+        "speeds": speeds,
+        "side": SIDE,
+    }
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         render_frame(**args)
@@ -278,8 +284,9 @@ def _frames(k: int = 5, size: int = 32) -> list[np.ndarray]:
     density, labels, _, _ = _scene()
     speeds = np.array([1.0, 2.0])
     return [
-        render_frame(density, labels, np.array([[1.0 + i, 5.0], [5.0, 1.0 + i]]), speeds, SIDE,
-                     size=size)  # fmt: skip
+        render_frame(
+            density, labels, np.array([[1.0 + i, 5.0], [5.0, 1.0 + i]]), speeds, SIDE, size=size
+        )
         for i in range(k)
     ]
 
@@ -367,7 +374,13 @@ def test_module_import_is_headless_and_viewer_works():
         """
     )
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                         timeout=120)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "ok"

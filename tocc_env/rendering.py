@@ -18,14 +18,18 @@ i.e. image row 0 is ``y = side`` and column 0 is ``x = 0``.
 
 from __future__ import annotations
 
+import operator
 import os
 import tempfile
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from typing_extensions import Self
 
 __all__ = [
     "RISK_LUT",
@@ -88,11 +92,13 @@ def _points(name: str, value: Any, n: int | None = None, *, allow_nan: bool = Fa
 
 
 def _check_size(size: Any) -> int:
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)):
-        raise ValueError(f"size must be an integer, got {size!r}")
-    if size < _MIN_SIZE:
-        raise ValueError(f"size must be >= {_MIN_SIZE}, got {size}")
-    return int(size)
+    try:
+        pixels = operator.index(size)  # rejects floats such as 512.0 rather than truncating
+    except TypeError:
+        raise ValueError(f"size must be an integer, got {size!r}") from None
+    if pixels < _MIN_SIZE:
+        raise ValueError(f"size must be >= {_MIN_SIZE}, got {pixels}")
+    return pixels
 
 
 # ---------------------------------------------------------------------------
@@ -158,10 +164,8 @@ def _box(canvas: np.ndarray, px: float, py: float, extent: float):
     return (slice(y0, y1), slice(x0, x1)), dx, dy
 
 
-def _blend(region: np.ndarray, coverage: np.ndarray, color: np.ndarray, opacity: float = 1.0) -> None:
+def _blend(region: np.ndarray, coverage: np.ndarray, color: np.ndarray) -> None:
     a = np.clip(coverage, 0.0, 1.0)
-    if opacity != 1.0:
-        a *= opacity
     region += a[..., None] * (color - region)
 
 
@@ -207,15 +211,13 @@ def _cross(canvas, px, py, arm, layers, *, diagonal: bool) -> None:
     if hit is None:
         return
     sl, dx, dy = hit
-    if diagonal:
-        # Distance to the two diagonals, capped to a square of half-side `arm`.
-        along = np.maximum(np.abs(dx), np.abs(dy))
+    if diagonal:  # an X: distance to the two diagonals
         dist = np.minimum(np.abs(dx - dy), np.abs(dx + dy)) * np.float32(np.sqrt(0.5))
-    else:
-        along = np.maximum(np.abs(dx), np.abs(dy))
+    else:  # a +: distance to the two axes
         dist = np.minimum(np.abs(dx), np.abs(dy))
-    # Rounding the arm ends keeps the halo uniform around the tips.
-    dist = np.maximum(dist, along - arm)
+    # Capping by the square of half-side `arm` ends the arms with the same
+    # halo as their sides, so the tips stay legible on any background.
+    dist = np.maximum(dist, np.maximum(np.abs(dx), np.abs(dy)) - arm)
     _layers(canvas, sl, dist, layers)
 
 
@@ -279,7 +281,9 @@ def render_frame(
         raise ValueError("density must be finite")
     lab = np.asarray(labels)
     if lab.shape != dens.shape:
-        raise ValueError(f"labels must have the same shape as density {dens.shape}, got {lab.shape}")
+        raise ValueError(
+            f"labels must have the same shape as density {dens.shape}, got {lab.shape}"
+        )
     if lab.dtype.kind not in "iub":
         raise ValueError(f"labels must be an integer array, got dtype {lab.dtype}")
 
@@ -287,7 +291,9 @@ def render_frame(
     n_robots = pos.shape[0]
     spd = np.asarray(speeds, dtype=np.float64)
     if spd.shape != (n_robots,):
-        raise ValueError(f"speeds must have shape ({n_robots},) to match positions, got {spd.shape}")
+        raise ValueError(
+            f"speeds must have shape ({n_robots},) to match positions, got {spd.shape}"
+        )
     colors = speed_colors(spd).astype(np.float32)
 
     obj = None if objects is None else _points("objects", objects)
@@ -348,7 +354,7 @@ def render_frame(
             _cross(canvas, x, y, 0.35 * ring_r, layers, diagonal=False)
 
     if cen is not None:
-        half = max(2.0, 0.007 * size)
+        half = max(3.0, 0.008 * size)
         layers = ((1.4 * unit, _INK), (0.6 * unit, _WHITE))
         ok = np.all(np.isfinite(cen), axis=1)
         for x, y in zip(*to_px(cen[ok])):
@@ -364,8 +370,15 @@ def render_frame(
     for (x, y), color, alert in zip(zip(*to_px(pos)), colors, disp):
         layers: list[tuple[float, np.ndarray]] = []
         if alert:
-            layers += [(robot_r + outline + 3.6 * unit, _WHITE), (robot_r + outline + 2.6 * unit, _ALERT)]
-        layers += [(robot_r + outline + 0.8 * unit, _WHITE), (robot_r + outline, _INK), (robot_r, color)]
+            layers += [
+                (robot_r + outline + 3.6 * unit, _WHITE),
+                (robot_r + outline + 2.6 * unit, _ALERT),
+            ]
+        layers += [
+            (robot_r + outline + 0.8 * unit, _WHITE),
+            (robot_r + outline, _INK),
+            (robot_r, color),
+        ]
         _disc(canvas, x, y, layers)
 
     return canvas
@@ -411,7 +424,7 @@ def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike[str], fps: f
                 format="GIF",
                 save_all=True,
                 append_images=images[1:],
-                duration=max(10, int(round(1000.0 / fps))),
+                duration=max(10, round(1000.0 / fps)),
                 loop=0,
             )
         os.replace(tmp, path)
@@ -436,7 +449,8 @@ class HumanViewer:
         import matplotlib.pyplot as plt
 
         self._plt = plt
-        self._pause = float(pause)
+        # plt.pause(0) means "run the event loop forever" on several backends.
+        self._pause = max(float(pause), 1e-3)
         plt.ion()
         self._fig, self._ax = plt.subplots(figsize=(6, 6))
         if self._fig.canvas.manager is not None:
@@ -472,7 +486,7 @@ class HumanViewer:
             self._closed = True
             self._plt.close(self._fig)
 
-    def __enter__(self) -> HumanViewer:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

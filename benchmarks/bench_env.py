@@ -1,0 +1,109 @@
+"""Env speed on the paper preset: kernel per call, ParallelEnv and Gymnasium steps/s, peak memory.
+
+Each time is the median of repeated runs; the plain numpy partition on the same grid is measured
+in the same run, and every result is also given as a ratio to it (these machines are shared).
+
+    python benchmarks/bench_env.py [--steps 3000] [--out results.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import time
+import tracemalloc
+
+import gymnasium
+import numpy as np
+
+import tocc_env
+from tocc_env import scenarios
+from tocc_env.partition import partition, partition_numpy
+
+
+def _median_seconds(fn, repeats: int, inner: int) -> float:
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        samples.append((time.perf_counter() - t0) / inner)
+    return statistics.median(samples)
+
+
+def _peak_traced(fn) -> int:
+    tracemalloc.start()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=3000, help="env steps per timing sample")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", help="also write the Markdown table to this file")
+    args = ap.parse_args()
+
+    sc = scenarios.paper()
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, sc.side, (sc.n_robots, 2))
+    dens = sc.risk.grid(3.0)
+    speeds = sc.speeds_array
+    partition(pos, speeds, dens, sc.side)      # compile outside the timing
+    kernel = _median_seconds(lambda: partition(pos, speeds, dens, sc.side), args.repeats, 2000)
+    numpy_ref = _median_seconds(lambda: partition_numpy(pos, speeds, dens, sc.side),
+                                args.repeats, 200)
+    density = _median_seconds(lambda: sc.risk.grid(3.0, out=dens), args.repeats, 2000)
+
+    penv = tocc_env.parallel_env(sc)
+    penv.reset(seed=0)
+    actions = {a: np.array([0.3, -0.2], np.float32) for a in penv.possible_agents}
+
+    def parallel_steps():
+        for _ in range(args.steps):
+            if not penv.agents:
+                penv.reset()
+            penv.step(actions)
+
+    genv = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)
+    genv.reset(seed=0)
+    team = np.tile(np.array([0.3, -0.2], np.float32), (sc.n_robots, 1))
+
+    def gym_steps():
+        for _ in range(args.steps):
+            _, _, _, trunc, _ = genv.step(team)
+            if trunc:
+                genv.reset()
+
+    par = _median_seconds(parallel_steps, args.repeats, 1) / args.steps
+    gym = _median_seconds(gym_steps, args.repeats, 1) / args.steps
+    penv.reset(seed=1)
+    peak_step = _peak_traced(lambda: [penv.step(actions) for _ in range(100)])
+    peak_numpy = _peak_traced(lambda: partition_numpy(pos, speeds, dens, sc.side))
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+    rows = [
+        ("numpy broadcasting partition (reference)", numpy_ref, f"{peak_numpy / 1e6:.2f} MB traced"),
+        ("partition kernel", kernel, "O(N + G)"),
+        ("risk density on the grid", density, ""),
+        ("ParallelEnv.step (dict API)", par, f"{peak_step / 1e6:.3f} MB traced over 100 steps"),
+        ("Gymnasium env step (make, wrappers)", gym, ""),
+    ]
+    lines = [f"Paper preset: N = {sc.n_robots}, {sc.resolution}² grid; "
+             f"peak RSS of this process {rss_mb:.0f} MB.", "",
+             "| what | time per call | per second | × numpy partition | memory |",
+             "|---|---:|---:|---:|---|"]
+    for name, sec, mem in rows:
+        lines.append(f"| {name} | {sec * 1e6:.1f} µs | {1 / sec:,.0f} | {sec / numpy_ref:.3f} | {mem} |")
+    table = "\n".join(lines)
+    print(table)
+    if args.out:
+        with open(args.out, "w") as fh:
+            fh.write(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
