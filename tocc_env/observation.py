@@ -10,8 +10,51 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from tocc_env._validation import positive_int
+
+
+@njit(cache=True)
+def _fill(obs, positions, speeds, side, elapsed, centroids, prev, period, mass, cost, adjacency,
+          dispatched, k):
+    # One compiled pass: the layout's fixed entries (indices as in ObservationLayout.slices).
+    n = positions.shape[0]
+    vmax = speeds.max()
+    total_mass, total_cost = mass.sum(), cost.sum()
+    dist2 = np.empty(n)
+    for i in range(n):
+        px, py = positions[i, 0], positions[i, 1]
+        obs[i, 0] = speeds[i] / vmax
+        obs[i, 1] = px / side
+        obs[i, 2] = py / side
+        obs[i, 3] = (centroids[i, 0] - px) / side
+        obs[i, 4] = (centroids[i, 1] - py) / side
+        obs[i, 5] = (centroids[i, 0] - prev[i, 0]) / (period * vmax)
+        obs[i, 6] = (centroids[i, 1] - prev[i, 1]) / (period * vmax)
+        obs[i, 7] = mass[i] / total_mass if total_mass > 0 else 0.0
+        obs[i, 8] = cost[i] / total_cost if total_cost > 0 else 0.0
+        for j in range(n):
+            dx, dy = positions[j, 0] - px, positions[j, 1] - py
+            dist2[j] = dx * dx + dy * dy if adjacency[i, j] else np.inf
+        base = 9
+        for slot in range(k):
+            # Selection of the next-nearest neighbour; ties go to the lower index.
+            best, best_j = np.inf, -1
+            for j in range(n):
+                if dist2[j] < best:
+                    best, best_j = dist2[j], j
+            o = base + 4 * slot
+            if best_j < 0:
+                obs[i, o] = obs[i, o + 1] = obs[i, o + 2] = obs[i, o + 3] = 0.0
+                continue
+            obs[i, o] = (positions[best_j, 0] - px) / side
+            obs[i, o + 1] = (positions[best_j, 1] - py) / side
+            obs[i, o + 2] = speeds[best_j] / speeds[i]
+            obs[i, o + 3] = 1.0
+            dist2[best_j] = np.inf
+        obs[i, base + 4 * k] = elapsed
+        obs[i, base + 4 * k + 1] = 1.0 if dispatched[i] else 0.0
 
 
 @dataclass(frozen=True)
@@ -64,39 +107,12 @@ class ObservationLayout:
               out: np.ndarray | None = None) -> np.ndarray:
         """The (N, size) float32 observations of the whole team."""
         n = len(positions)
-        obs = np.zeros((n, self.size), dtype=np.float32) if out is None else out
-        s = self.slices
-        vmax = speeds.max()
-        obs[:, s["speed"]] = (speeds / vmax)[:, None]
-        obs[:, s["position"]] = positions / side
-        obs[:, s["centroid_offset"]] = (centroids - positions) / side
-        obs[:, s["centroid_velocity"]] = (centroids - prev_centroids) / (period * vmax)
-        total_mass, total_cost = mass.sum(), cost.sum()
-        obs[:, s["mass_share"]] = (mass / total_mass if total_mass > 0 else 0.0)[:, None]
-        obs[:, s["cost_share"]] = (cost / total_cost if total_cost > 0 else 0.0)[:, None]
-        if self.n_neighbors:
-            obs[:, s["neighbors"]] = self._neighbors(positions, speeds, side, adjacency)
-        obs[:, s["elapsed"]] = time / horizon
-        obs[:, s["dispatched"]] = dispatched[:, None]
+        obs = np.empty((n, self.size), dtype=np.float32) if out is None else out
+        _fill(obs, positions, speeds, side, time / horizon, centroids, prev_centroids, period,
+              mass, cost, adjacency, dispatched, self.n_neighbors)
         if self.patch:
-            obs[:, s["risk_patch"]] = self._patches(positions, side, density, labels)
+            obs[:, self.slices["risk_patch"]] = self._patches(positions, side, density, labels)
         return obs
-
-    def _neighbors(self, positions: np.ndarray, speeds: np.ndarray, side: float,
-                   adjacency: np.ndarray) -> np.ndarray:
-        n, k = len(positions), self.n_neighbors
-        rel = positions[None, :, :] - positions[:, None, :]          # rel[i, j] = p_j − p_i
-        dist2 = np.where(adjacency, (rel * rel).sum(-1), np.inf)
-        order = np.argsort(dist2, axis=1, kind="stable")[:, :k]
-        rows = np.arange(n)[:, None]
-        block = np.zeros((n, k, 4))
-        m = min(k, n)
-        valid = np.isfinite(dist2[rows, order[:, :m]])
-        block[:, :m, 0:2] = rel[rows, order[:, :m]] / side
-        block[:, :m, 2] = speeds[order[:, :m]] / speeds[:, None]
-        block[:, :m, 3] = 1.0
-        block[:, :m][~valid] = 0.0
-        return block.reshape(n, 4 * k)
 
     def _patches(self, positions: np.ndarray, side: float, density: np.ndarray,
                  labels: np.ndarray) -> np.ndarray:

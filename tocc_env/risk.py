@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from tocc_env._validation import check_keys, finite_float, positive_float
 from tocc_env.paths import Path, path_from_dict, path_to_dict
@@ -42,6 +43,24 @@ class RiskObject:
         return {"amplitude": self.amplitude, "sigma": self.sigma, "path": path_to_dict(self.path)}
 
 
+@njit(cache=True)
+def _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, out):
+    # exp(-k‖q-m‖²) = exp(-k dx²)·exp(-k dy²): 2n exponentials per object instead of n².
+    n, m = axis.size, amplitudes.size
+    gx = np.empty((m, n))
+    gy = np.empty((m, n))
+    for j in range(m):
+        for i in range(n):
+            gx[j, i] = np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 0]) ** 2)
+            gy[j, i] = amplitudes[j] * np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 1]) ** 2)
+    for iy in range(n):
+        for ix in range(n):
+            v = base
+            for j in range(m):
+                v += gy[j, iy] * gx[j, ix]
+            out[iy, ix] = v
+
+
 def _normal_cdf(z: float) -> float:
     return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
 
@@ -71,11 +90,8 @@ class RiskField:
         n = self.resolution
         if out is None:
             out = np.empty((n, n))
-        out.fill(self.base_risk)
-        for (cx, cy), amp, k in zip(self.centers(t), self._amplitudes, self._inv_two_sigma2):
-            gx = np.exp(-k * (self.axis - cx) ** 2)
-            gy = amp * np.exp(-k * (self.axis - cy) ** 2)
-            out += gy[:, None] * gx[None, :]
+        _separable_grid(self.axis, self.centers(t), self._amplitudes, self._inv_two_sigma2,
+                        self.base_risk, out)
         return out
 
     def at(self, points: np.ndarray, t: float) -> np.ndarray:

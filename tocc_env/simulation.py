@@ -45,6 +45,8 @@ class CoverageSim:
         self.time = 0.0
         self.steps = 0
         self.stats: CellStats | None = None
+        self.time_cost = 0.0
+        self.rms_response_time = 0.0
         self.density: np.ndarray | None = None
         self._prev_centroids = np.zeros((self.n, 2))
         self.dispatched = np.zeros(self.n, dtype=bool)
@@ -88,6 +90,11 @@ class CoverageSim:
         sc.risk.grid(self.time, out=self.density)
         self.stats = partition(self.positions, self._speeds, self.density, sc.side,
                                marginal=self.reward == "marginal")
+        st = self.stats
+        self.time_cost = float(st.cost.sum())
+        m = float(st.mass.sum())
+        # sqrt(H_t / M): the RMS time for the first robot to reach an accident drawn from ψ.
+        self.rms_response_time = float(np.sqrt(self.time_cost / m)) if m > 0 else 0.0
 
     # ---- outputs -------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
@@ -101,20 +108,10 @@ class CoverageSim:
     def rewards(self) -> np.ndarray:
         st = self.stats
         if self.reward == "team":
-            return np.full(self.n, -st.time_cost / self.reward_scale)
+            return np.full(self.n, -self.time_cost / self.reward_scale)
         if self.reward == "marginal":
             return st.marginal / self.reward_scale
         return -st.cost / self.reward_scale
-
-    @property
-    def time_cost(self) -> float:
-        return self.stats.time_cost
-
-    @property
-    def rms_response_time(self) -> float:
-        """sqrt(H_t / M): the RMS time for the first robot to reach an accident drawn from ψ."""
-        m = self.stats.total_mass
-        return float(np.sqrt(self.stats.time_cost / m)) if m > 0 else 0.0
 
     def robot_info(self, i: int) -> dict[str, Any]:
         st = self.stats
