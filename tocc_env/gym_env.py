@@ -43,8 +43,10 @@ class CoverageEnv(gym.Env):
     Truncation at the horizon; no termination.
 
     ## Info
-    ``time_cost`` (H_t), ``rms_response_time`` (sqrt(H_t/M)), and per robot ``mass`` (N,),
-    ``centroid`` (N, 2), ``cost`` (N,), ``dispatched`` (N,).
+    ``time_cost`` (H_t), ``rms_response_time`` (sqrt(H_t/M)), per robot ``mass`` (N,),
+    ``centroid`` (N, 2), ``cost`` (N,), ``dispatched`` (N,), and ``accidents``: the
+    :class:`~tocc_env.incidents.Accident` records reached during the last step (phase 2, with
+    the scenario field ``accident_rate`` > 0; see the ParallelEnv's docs).
 
     ## Arguments
     ``gymnasium.make("tocc_env/Coverage-v0", scenario="paper", render_mode=None,
@@ -124,4 +126,4 @@ class CoverageEnv(gym.Env):
         st = self.sim.stats
         return {"time_cost": self.sim.time_cost, "rms_response_time": self.sim.rms_response_time,
                 "mass": st.mass.copy(), "centroid": st.centroid.copy(), "cost": st.cost.copy(),
-                "dispatched": self.sim.dispatched.copy()}
+                "dispatched": self.sim.dispatched.copy(), "accidents": self.sim.resolved}

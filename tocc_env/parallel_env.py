@@ -11,6 +11,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from tocc_env._validation import as_action, check_actions, check_keys, check_positions
+from tocc_env.incidents import Accident, summarize
 from tocc_env.scenario import Scenario
 from tocc_env.scenarios import RandomizedFamily, get as get_preset
 from tocc_env.simulation import CoverageSim
@@ -85,9 +86,19 @@ class TOCCParallelEnv(ParallelEnv):
     ## Episode End
     No termination; every agent is truncated at the horizon (``scenario.max_steps`` steps).
 
+    ## Accidents (phase 2, off by default)
+    With the scenario field ``accident_rate`` > 0 accidents arrive as a Poisson process at sites
+    drawn from ψ(·, t); ``env.add_accident(position)`` injects one by hand. The robot that gets
+    there first flies to it at top speed, ignoring its action, stays ``dwell_time`` on site, then
+    covers again; while it is away the partition leaves it out (unless
+    ``dispatch_in_partition``). See :class:`~tocc_env.incidents.IncidentManager`.
+    ``env.accident_log`` lists :class:`~tocc_env.incidents.Accident` records (``time``,
+    ``position``, ``robot``, ``response_time`` …); ``env.accident_summary()`` reduces it.
+
     ## Info
     ``infos[agent]``: ``mass``, ``centroid``, ``cost`` of its cell, the team's ``time_cost`` H_t
-    and ``rms_response_time`` sqrt(H_t/M), and ``dispatched``.
+    and ``rms_response_time`` sqrt(H_t/M), ``dispatched``, ``accident`` (the record the robot is
+    answering, or ``None``) and ``accidents`` (the records reached during the last step).
 
     ## Arguments
     ``tocc_env.parallel_env(scenario="paper", render_mode=None, *, reward="team",
@@ -200,9 +211,20 @@ class TOCCParallelEnv(ParallelEnv):
         return self.sim.time
 
     @property
-    def accident_log(self) -> list:
-        """Accidents of the episode so far (phase 2; empty when ``accident_rate`` is 0)."""
+    def accident_log(self) -> list[Accident]:
+        """Accidents of the episode so far, in order of occurrence (phase 2; empty when none)."""
         return self.sim.accident_log
+
+    def add_accident(self, position: tuple[float, float] | np.ndarray) -> Accident:
+        """Inject an accident at ``position`` (x, y) in Q now; the robot that gets there first
+        starts flying at the next step. Raises ``ValueError`` for a point outside Q."""
+        if not self._started:
+            raise RuntimeError("add_accident() called before reset(): call env.reset() first")
+        return self.sim.add_accident(position)
+
+    def accident_summary(self) -> dict[str, float | int]:
+        """``count``, ``resolved``, and the ``mean``, ``p95`` and ``worst`` response time, s."""
+        return summarize(self.accident_log)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _agent_index(self, agent: str, where: str) -> int:

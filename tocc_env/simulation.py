@@ -13,6 +13,7 @@ import numpy as np
 
 from tocc_env._validation import positive_float
 from tocc_env.dynamics import commanded_velocity, integrate
+from tocc_env.incidents import Accident, IncidentManager
 from tocc_env.observation import ObservationLayout
 from tocc_env.partition import CellStats, partition
 from tocc_env.scenario import Scenario
@@ -22,7 +23,12 @@ REWARDS = ("team", "marginal", "cell")
 
 
 class CoverageSim:
-    """One coverage world: scenario (or a family resampled at reset), state, partition, rewards."""
+    """One coverage world: scenario (or a family resampled at reset), state, partition, rewards.
+
+    Phase 2 (accidents, dispatch, response times) lives in ``self.incidents``, an
+    :class:`~tocc_env.incidents.IncidentManager` created at reset when the scenario's
+    ``accident_rate`` is > 0, or by the first :meth:`add_accident`; it is ``None`` otherwise.
+    """
 
     def __init__(self, scenario: Scenario | RandomizedFamily, *, reward: str = "team",
                  reward_scale: float = 1e4, n_neighbors: int = 4, risk_patch: int = 0):
@@ -49,9 +55,11 @@ class CoverageSim:
         self.rms_response_time = 0.0
         self.density: np.ndarray | None = None
         self._prev_centroids = np.zeros((self.n, 2))
-        self.dispatched = np.zeros(self.n, dtype=bool)
         self.velocity = np.zeros((self.n, 2))
-        self.accident_log: list = []
+        self.incidents: IncidentManager | None = None
+        self.resolved: tuple[Accident, ...] = ()   # accidents reached during the last step
+        self._idle = np.zeros(self.n, dtype=bool)
+        self._incident_rng: np.random.Generator | None = None
 
     # ---- state transitions ---------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, positions: np.ndarray | None = None) -> np.ndarray:
@@ -65,8 +73,11 @@ class CoverageSim:
         else:
             self.positions = np.array(sc.initial_positions, dtype=float)
         self.time, self.steps = 0.0, 0
-        self.dispatched[:] = False
         self._speeds = sc.speeds_array
+        # A child stream: accidents never shift the draws of start positions or worlds.
+        self._incident_rng = rng.spawn(1)[0] if sc.accident_rate > 0 else None
+        self.incidents = IncidentManager(sc, self._incident_rng) if self._incident_rng else None
+        self.resolved = ()
         self.density = np.empty((sc.resolution, sc.resolution))
         self._update_partition()
         self._prev_centroids = self.stats.centroid.copy()
@@ -77,7 +88,11 @@ class CoverageSim:
         sc = self.scenario
         period = sc.step_period
         self.velocity = commanded_velocity(actions, self._speeds, sc.saturate)
-        self.positions = integrate(self.positions, self.velocity, sc, self.time, period)
+        if self.incidents is None:
+            self.positions = integrate(self.positions, self.velocity, sc, self.time, period)
+        else:
+            self.positions, self.velocity, self.resolved = self.incidents.advance(
+                self.positions, self.velocity, self.time, period)
         self.steps += 1
         # Whole steps times the period, not a running sum, so t stays exact over long episodes.
         self.time = self.steps * period
@@ -89,12 +104,47 @@ class CoverageSim:
         sc = self.scenario
         sc.risk.grid(self.time, out=self.density)
         self.stats = partition(self.positions, self._speeds, self.density, sc.side,
-                               marginal=self.reward == "marginal")
+                               active=self._covering(), marginal=self.reward == "marginal")
         st = self.stats
         self.time_cost = float(st.cost.sum())
         m = float(st.mass.sum())
         # sqrt(H_t / M): the RMS time for the first robot to reach an accident drawn from ψ.
         self.rms_response_time = float(np.sqrt(self.time_cost / m)) if m > 0 else 0.0
+
+    def _covering(self) -> np.ndarray | None:
+        """Robots in the partition: ``None`` (all) unless some are away at accidents.
+
+        Dispatched robots leave the partition unless ``scenario.dispatch_in_partition``; if that
+        would leave too few (none, or one under the marginal reward, whose H_t without the sole
+        robot is infinite), everyone stays in.
+        """
+        if self.incidents is None or self.scenario.dispatch_in_partition:
+            return None
+        away = self.incidents.dispatched
+        need = 2 if self.reward == "marginal" else 1
+        if not away.any() or self.n - int(away.sum()) < need:
+            return None
+        return ~away
+
+    # ---- phase 2 -------------------------------------------------------------------------------
+    def add_accident(self, position: tuple[float, float] | np.ndarray) -> Accident:
+        """Inject an accident at ``position`` now; the robot sent starts flying at the next step."""
+        if self.stats is None:
+            raise RuntimeError("add_accident() called before reset(): call reset() first")
+        manager = self.incidents or IncidentManager(self.scenario, self._incident_rng)
+        record = manager.add(position, self.time, self.positions)
+        self.incidents = manager   # only now: a rejected position leaves phase 2 off
+        return record
+
+    @property
+    def dispatched(self) -> np.ndarray:
+        """(N,) bool: robots away at an accident (read-only view)."""
+        return self._idle if self.incidents is None else self.incidents.dispatched
+
+    @property
+    def accident_log(self) -> list[Accident]:
+        """Accidents of the episode so far, in order of occurrence."""
+        return [] if self.incidents is None else self.incidents.log
 
     # ---- outputs -------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
@@ -117,7 +167,9 @@ class CoverageSim:
         st = self.stats
         return {"mass": float(st.mass[i]), "centroid": st.centroid[i].copy(),
                 "cost": float(st.cost[i]), "time_cost": self.time_cost,
-                "rms_response_time": self.rms_response_time, "dispatched": bool(self.dispatched[i])}
+                "rms_response_time": self.rms_response_time, "dispatched": bool(self.dispatched[i]),
+                "accident": None if self.incidents is None else self.incidents.assignment(i),
+                "accidents": self.resolved}
 
     def frame(self, size: int = 512) -> np.ndarray:
         """An RGB picture of the current state (risk field, cells, robots, objects)."""
@@ -125,7 +177,9 @@ class CoverageSim:
         sc, st = self.scenario, self.stats
         return render_frame(self.density, st.labels, self.positions, self._speeds, sc.side,
                             objects=sc.risk.centers(self.time), centroids=st.centroid,
-                            dispatched=self.dispatched, size=size)
+                            dispatched=self.dispatched,
+                            accidents=None if self.incidents is None else self.incidents.open_sites(),
+                            size=size)
 
     def state(self) -> np.ndarray:
         """Global state for centralized critics: see :meth:`state_size`."""
