@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import operator
 import os
-import tempfile
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from tocc_env._io import atomic_write
 
 if TYPE_CHECKING:
     from typing_extensions import Self
@@ -414,26 +415,10 @@ def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike[str], fps: f
         arrays.append(np.ascontiguousarray(arr))
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     images = [Image.fromarray(a) for a in arrays]
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            images[0].save(
-                fh,
-                format="GIF",
-                save_all=True,
-                append_images=images[1:],
-                duration=max(10, round(1000.0 / fps)),
-                loop=0,
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_write(path, "wb") as fh:
+        images[0].save(fh, format="GIF", save_all=True, append_images=images[1:],
+                       duration=max(10, round(1000.0 / fps)), loop=0)
     return path
 
 
