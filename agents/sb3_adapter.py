@@ -7,7 +7,8 @@ seeded and reports the horizon as a true end, which breaks value bootstrapping.
 from __future__ import annotations
 
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
