@@ -75,6 +75,8 @@ def as_action(action: Any, who: str, shape: tuple[int, ...]) -> np.ndarray:
 
 def check_actions(actions: np.ndarray, names: list[str], bound: float) -> np.ndarray:
     """Reject NaN / inf rows and rows outside [-bound, bound], naming the robots at fault."""
+    if np.abs(actions).max() <= bound * (1.0 + 1e-6):   # NaN fails this comparison too
+        return actions
     bad = ~np.isfinite(actions).all(axis=1)
     if bad.any():
         who = [names[i] for i in np.flatnonzero(bad)]

@@ -247,7 +247,13 @@ class TOCCParallelEnv(ParallelEnv):
             check_keys(actions, self.agents, "agent")
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"missing actions for agents {missing}; every live agent must act")
-        arr = np.empty((len(self.agents), 2))
-        for a, i in self._index.items():
-            arr[i] = as_action(actions[a], a, (2,))
+        try:
+            arr = np.array([actions[a] for a in self.possible_agents], dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.shape != (len(self.possible_agents), 2):
+            # Find the culprit only on the slow path; the message names its agent.
+            arr = np.empty((len(self.possible_agents), 2))
+            for a, i in self._index.items():
+                arr[i] = as_action(actions[a], a, (2,))
         return check_actions(arr, self.possible_agents, self._bound)

@@ -55,10 +55,11 @@ def _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, out):
             gy[j, i] = amplitudes[j] * np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 1]) ** 2)
     for iy in range(n):
         for ix in range(n):
-            v = base
-            for j in range(m):
-                v += gy[j, iy] * gx[j, ix]
-            out[iy, ix] = v
+            out[iy, ix] = base
+        for j in range(m):
+            row = gy[j, iy]
+            for ix in range(n):
+                out[iy, ix] += row * gx[j, ix]
 
 
 def _normal_cdf(z: float) -> float:
