@@ -1,9 +1,10 @@
 """Generalized (multiplicatively weighted) Voronoi partition of a gridded risk density.
 
 This module holds the partition kernel every env step runs: each grid cell goes to the robot that
-reaches it first (least ``‖p_i − q‖ / v_i``), and per robot it accumulates, by midpoint quadrature,
-the cell's risk mass, centroid and time cost ``∫_{V_i} t_i² ψ``, optionally the marginal (difference)
-reward ``H_t(without i) − H_t`` and ``∫_{V_i} t_i ψ``, plus the cell labels and which cells touch.
+reaches it first (least ``‖p_i − q‖ / v_i``), and per robot it accumulates, by midpoint
+quadrature, the cell's risk mass, centroid and time cost ``∫_{V_i} t_i² ψ``, optionally the
+marginal (difference) reward ``H_t(without i) − H_t`` and ``∫_{V_i} t_i ψ``, plus the cell labels
+and which cells touch.
 
 * :func:`partition` — the fused numba kernel: one pass over the grid, no N×G temporaries, tile
   pruning of the robots for large N, both cores above a work threshold. Results do not depend on
@@ -15,24 +16,36 @@ reward ``H_t(without i) − H_t`` and ``∫_{V_i} t_i ψ``, plus the cell labels
 Squared times are computed in all of them as ``((qx-px)*(qx-px) + (qy-py)*(qy-py)) * w`` with
 ``w = 1/v²``, in that order, so the kernel's labels are bit-identical to the reference's; ties go
 to the lowest robot index.
+
+How the kernel works: the grid is cut into 16×16-cell tiles. For each tile, only robots whose
+least time to the tile is at most the smallest worst-case time of any robot (the second smallest
+with ``marginal``) can own a cell there; with 64 robots or more they are first pruned per
+128×128-cell superblock. A tile's cells are labelled by vectorised robot-by-robot minimum loops,
+then summed along runs of same-owner cells, which also yields the cell edges between robots. A
+row of tiles is a chunk, with sums of its own; chunks are reduced in order, so the result does not
+depend on how many threads ran them. Memory is O(N² + G): labels, adjacency, per-chunk sums.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit, prange
 
 __all__ = ["BatchCellStats", "CellStats", "partition", "partition_batch", "partition_numpy"]
 
 _TILE = 16  # cells per tile side; a chunk (unit of parallel work and of reduction) is a tile row
-_BLOCK_TILES = 4  # tiles per pruning block: robots are pruned per block first, then per tile
-_PRUNE_MIN_N = 9  # below this, bounding the robots per tile costs more than it saves
-_PARALLEL_WORK = 2_000_000  # min(N, _PRUNED_COST)·G above which both cores pay off
-_PRUNED_COST = 24  # rough candidates per cell once pruning is on, for the work estimate
+_SUPER = 8 * _TILE  # superblock side, cells: for many robots, prune per superblock, then per tile
+_SUPER_MIN_N = 64  # fewer robots than this: prune each tile from all of them directly
+# Grid cells from which both cores are used (from 500²). On a quiet machine two cores already pay
+# off from ~150², but a worker thread that the OS deschedules stalls a call by a time slice (about
+# 8 ms, measured on a loaded 2-core machine), so only calls of several milliseconds go parallel.
+_PARALLEL_CELLS = 250_000
 _SLACK = 1.0 + 1e-12  # widens pruning bounds past rounding, so pruning never changes a label
 _FMAX = np.finfo(np.float64).max
+_U = np.uint64
 _NF = 6  # accumulated fields: mass, Σψx, Σψy, cost, marginal, mean time
 
 # Error codes the kernels return (raising inside numba would lose the messages' detail).
@@ -114,8 +127,10 @@ def _prepare(positions, speeds, active, n, h):
         if not (abs(x) <= _FMAX and abs(y) <= _FMAX):
             code = _BAD_POSITIONS
         v = speeds[i]
-        wi = 1.0 / (v * v)
-        if not (v > 0.0 and v <= _FMAX and wi <= _FMAX) and code == _OK:
+        v2 = v * v
+        ok = v > 0.0 and v <= _FMAX and v2 > 0.0
+        wi = 1.0 / v2 if ok else 0.0
+        if not (ok and wi <= _FMAX) and code == _OK:
             code = _BAD_SPEEDS
         px[i] = x
         py[i] = y
@@ -128,11 +143,11 @@ def _prepare(positions, speeds, active, n, h):
     centres = np.empty(n)
     for k in range(n):
         centres[k] = (k + 0.5) * h
-    return code, px, py, w, act, nact, centres
+    return code, px, py, w, act[:nact], centres
 
 
 @njit(cache=True)
-def _select(src, nsrc, px, py, w, x0, x1, y0, y1, two, out, lbuf):
+def _select(src, px, py, w, x0, x1, y0, y1, two, out, lbuf):
     """Robots of ``src`` that may be fastest (``two``: or second fastest) somewhere in a rectangle.
 
     A robot can win a cell only if its least time to the rectangle is at most the smallest, over
@@ -141,7 +156,7 @@ def _select(src, nsrc, px, py, w, x0, x1, y0, y1, two, out, lbuf):
     """
     u1 = np.inf
     u2 = np.inf
-    for k in range(nsrc):
+    for k in range(src.shape[0]):
         i = src[k]
         p = px[i]
         q = py[i]
@@ -159,7 +174,7 @@ def _select(src, nsrc, px, py, w, x0, x1, y0, y1, two, out, lbuf):
             u2 = ub
     thr = (u2 if two else u1) * _SLACK
     m = 0
-    for k in range(nsrc):
+    for k in range(src.shape[0]):
         if lbuf[k] <= thr:
             out[m] = src[k]
             m += 1
@@ -167,173 +182,227 @@ def _select(src, nsrc, px, py, w, x0, x1, y0, y1, two, out, lbuf):
 
 
 @njit(cache=True)
-def _flush(acc, touched, tlist, nt, i, m, sx, sy, cs, mg, mt):
-    """Add one run of same-owner cells to the chunk's sums; the first touch stores (0 + x == x)."""
-    if touched[i] == 0:
-        touched[i] = 1
-        tlist[nt] = i
-        nt += 1
-        acc[i, 0] = m
-        acc[i, 1] = sx
-        acc[i, 2] = sy
-        acc[i, 3] = cs
-        acc[i, 4] = mg
-        acc[i, 5] = mt
-    else:
-        acc[i, 0] += m
-        acc[i, 1] += sx
-        acc[i, 2] += sy
-        acc[i, 3] += cs
-        acc[i, 4] += mg
-        acc[i, 5] += mt
-    return nt
+def _superblock(s, nsb, act, px, py, w, centres, two, out, lbuf):
+    """Candidates of superblock ``s`` (row-major in an nsb×nsb grid of _SUPER-cell squares)."""
+    n = centres.shape[0]
+    ys = (s // nsb) * _SUPER
+    xs = (s % nsb) * _SUPER
+    ye = min(ys + _SUPER, n) - 1
+    xe = min(xs + _SUPER, n) - 1
+    return _select(act, px, py, w, centres[xs], centres[xe], centres[ys], centres[ye], two, out,
+                   lbuf)
 
 
 @njit(cache=True)
-def _chunk(c, px, py, w, act, nact, centres, density, prune, do_marg, do_mt,
-           labels, adj, acc, touched, tlist):
+def _label(cands, nc, px, py, w, cxt, cyt, cnt, best, second, lab, do_marg):
+    """Fastest robot (and runner-up time) of each of a tile's ``cnt`` cells, in flat tile order."""
+    # The first candidate seeds the minimum (not +inf), so even an overflowed inf time has an
+    # owner, as with argmin.
+    cnt = _U(cnt)
+    i = cands[0]
+    p = px[i]
+    q = py[i]
+    wi = w[i]
+    for j in range(cnt):
+        dx = cxt[j] - p
+        dy = cyt[j] - q
+        best[j] = (dx * dx + dy * dy) * wi
+        lab[j] = i
+    if do_marg:
+        for j in range(cnt):
+            second[j] = np.inf
+    # Branch-free selects, so LLVM vectorises the robot-vs-tile loops.
+    for k in range(1, nc):
+        i = cands[k]
+        p = px[i]
+        q = py[i]
+        wi = w[i]
+        if do_marg:
+            for j in range(cnt):
+                dx = cxt[j] - p
+                dy = cyt[j] - q
+                t = (dx * dx + dy * dy) * wi
+                b = best[j]
+                s = second[j]
+                lt = t < b
+                second[j] = b if lt else (t if t < s else s)  # noqa: FURB136 (min() is slower)
+                best[j] = t if lt else b
+                lab[j] = i if lt else lab[j]
+        else:
+            for j in range(cnt):
+                dx = cxt[j] - p
+                dy = cyt[j] - q
+                t = (dx * dx + dy * dy) * wi
+                lt = t < best[j]
+                best[j] = t if lt else best[j]
+                lab[j] = i if lt else lab[j]
+
+
+# Inlined at numba's level: LLVM never inlines a call between numba functions, and passing arrays
+# to one costs dozens of instructions and reference counting.
+@njit(cache=True, inline="always")
+def _link(adj, a, b):
+    adj[a, b] = True
+    adj[b, a] = True
+
+
+@njit(cache=True)
+def _scratch(N):
+    """Per-chunk work arrays, reused across its tiles."""
+    return (np.empty((4, _TILE * _TILE)), np.empty(_TILE * _TILE, dtype=np.int64),
+            np.empty((_TILE, _TILE + 1), dtype=np.int64),
+            np.empty((_TILE, _TILE), dtype=np.int64), np.empty(_TILE, dtype=np.int64),
+            np.empty(N, dtype=np.int64), np.empty(N))
+
+
+@njit(cache=True)
+def _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels, adj,
+           acc, touched, tlist, fbuf, lab, run_at, run_of, nruns, cand, lbuf):
     """Label and integrate one tile row of the grid into this chunk's own sums.
 
     Returns the number of robots touched (listed in ``tlist`` in first-touch order) and whether a
-    density value was negative or not finite.
+    density value was negative or not finite. Hot loops take no slices (a slice is a view with
+    atomic reference counting) and index with unsigned integers (a signed index costs numba's
+    negative-index wraparound test on every access).
     """
     n = density.shape[0]
-    N = px.shape[0]
     r0 = c * _TILE
     r1 = min(r0 + _TILE, n)
-    tw = _TILE if prune else n
-    bw = _TILE * _BLOCK_TILES if prune else n
-    best = np.empty(tw)
-    second = np.empty(tw)
-    lab = np.empty(tw, dtype=np.int64)
-    dy2 = np.empty(N)
-    bcand = np.empty(N, dtype=np.int64)
-    cand = np.empty(N, dtype=np.int64)
-    lbuf = np.empty(N)
+    th = r1 - r0
+    cxt = fbuf[0]
+    cyt = fbuf[1]
+    best = fbuf[2]
+    second = fbuf[3]
+    dflat = density.reshape(n * n)
+    lflat = labels.reshape(n * n)
     nt = 0
     bad = False
-    y0 = centres[r0]
-    y1 = centres[r1 - 1]
-    for bx0 in range(0, n, bw):
-        bx1 = min(bx0 + bw, n)
-        nb = nact
-        if prune:
-            nb = _select(act, nact, px, py, w, centres[bx0], centres[bx1 - 1], y0, y1, do_marg,
-                         bcand, lbuf)
-        for tx0 in range(bx0, bx1, tw):
-            tx1 = min(tx0 + tw, bx1)
-            width = tx1 - tx0
-            cs_ = centres[tx0:tx1]
-            if prune:
-                nc = _select(bcand, nb, px, py, w, centres[tx0], centres[tx1 - 1], y0, y1,
-                             do_marg, cand, lbuf)
-                cands = cand
-            else:
-                nc = nact
-                cands = act
-            for iy in range(r0, r1):
-                qy = centres[iy]
-                for k in range(nc):
-                    d = qy - py[cands[k]]
-                    dy2[k] = d * d
-                # The first candidate seeds the minimum (not +inf), so even an overflowed inf time
-                # has an owner, as with argmin.
-                i0 = cands[0]
-                p = px[i0]
-                wi = w[i0]
-                d2 = dy2[0]
-                for j in range(width):
-                    dx = cs_[j] - p
-                    best[j] = (dx * dx + d2) * wi
-                    lab[j] = i0
-                if do_marg:
-                    second[:width] = np.inf
-                # Branch-free selects let LLVM vectorise the robot-vs-row loops.
-                for k in range(1, nc):
-                    i = cands[k]
-                    p = px[i]
-                    wi = w[i]
-                    d2 = dy2[k]
-                    if do_marg:
-                        for j in range(width):
-                            dx = cs_[j] - p
-                            t = (dx * dx + d2) * wi
-                            b = best[j]
-                            s = second[j]
-                            lt = t < b
-                            second[j] = b if lt else (t if t < s else s)
-                            best[j] = t if lt else b
-                            lab[j] = i if lt else lab[j]
-                    else:
-                        for j in range(width):
-                            dx = cs_[j] - p
-                            t = (dx * dx + d2) * wi
-                            lt = t < best[j]
-                            best[j] = t if lt else best[j]
-                            lab[j] = i if lt else lab[j]
-                # Sum runs of same-owner cells in registers; y is constant along the row.
-                drow = density[iy, tx0:tx1]
-                lrow = labels[iy, tx0:tx1]
-                cur = lab[0]
+    for tx0 in range(0, n, _TILE):
+        tx1 = min(tx0 + _TILE, n)
+        tw = tx1 - tx0
+        src = act
+        if nsb > 0:
+            s = (r0 // _SUPER) * nsb + tx0 // _SUPER
+            src = sb_list[sb_ptr[s]:sb_ptr[s + 1]]
+        nc = _select(src, px, py, w, centres[tx0], centres[tx1 - 1], centres[r0], centres[r1 - 1],
+                     do_marg, cand, lbuf)
+        for r in range(th):
+            qy = centres[r0 + r]
+            row = _U(r * tw)
+            for k in range(_U(tw)):
+                cxt[row + k] = centres[_U(tx0) + k]
+                cyt[row + k] = qy
+        _label(cand, nc, px, py, w, cxt, cyt, th * tw, best, second, lab, do_marg)
+        for r in range(th):
+            iy = r0 + r
+            qy = centres[iy]
+            row = _U(r * tw)
+            cell = _U(iy * n + tx0)
+            prev = lflat[cell - _U(1)] if tx0 > 0 else -1
+            nr = 0
+            k = 0
+            while k < tw:
+                # One run of same-owner cells, summed in registers; y is constant along the row.
+                i = lab[row + _U(k)]
+                if prev >= 0 and prev != i:
+                    _link(adj, prev, i)
+                run_at[r, nr] = k
+                run_of[r, nr] = i
+                nr += 1
                 m = 0.0
                 sx = 0.0
                 cs = 0.0
-                mg = 0.0
-                mt = 0.0
-                for j in range(width):
-                    i = lab[j]
-                    if i != cur:
-                        nt = _flush(acc, touched, tlist, nt, cur, m, sx, m * qy, cs, mg, mt)
-                        cur = i
-                        m = 0.0
-                        sx = 0.0
-                        cs = 0.0
-                        mg = 0.0
-                        mt = 0.0
-                    psi = drow[j]
+                while k < tw:
+                    uk = _U(k)
+                    if lab[row + uk] != i:
+                        break
+                    psi = dflat[cell + uk]
                     if not (psi >= 0.0 and psi <= _FMAX):
                         bad = True
-                    bj = best[j]
                     m += psi
-                    sx += psi * cs_[j]
-                    cs += psi * bj
-                    if do_marg:
-                        mg += psi * (second[j] - bj)
-                    if do_mt:
-                        mt += psi * np.sqrt(bj)
-                    lrow[j] = i
-                nt = _flush(acc, touched, tlist, nt, cur, m, sx, m * qy, cs, mg, mt)
-    # Edges inside this tile row; those between tile rows are done once all rows exist.
-    for iy in range(r0, r1):
-        row = labels[iy]
-        for ix in range(n - 1):
-            a = row[ix]
-            b = row[ix + 1]
-            if a != b:
-                adj[a, b] = True
-                adj[b, a] = True
-        if iy + 1 < r1:
-            _mark_vertical(row, labels[iy + 1], adj)
+                    sx += psi * cxt[row + uk]
+                    cs += psi * best[row + uk]
+                    lflat[cell + uk] = i
+                    k += 1
+                if touched[i] == 0:
+                    # First touch stores, as 0 + x == x: no zeroing of the chunk's sums needed.
+                    touched[i] = 1
+                    tlist[nt] = i
+                    nt += 1
+                    acc[i, 0] = m
+                    acc[i, 1] = sx
+                    acc[i, 2] = m * qy
+                    acc[i, 3] = cs
+                    acc[i, 4] = 0.0
+                    acc[i, 5] = 0.0
+                else:
+                    acc[i, 0] += m
+                    acc[i, 1] += sx
+                    acc[i, 2] += m * qy
+                    acc[i, 3] += cs
+                prev = i
+            run_at[r, nr] = tw
+            nruns[r] = nr
+            if r > 0:
+                _link_runs(run_at, run_of, nruns, r, adj)
+        if do_marg or do_mt:
+            _optional_sums(dflat, n, r0, tx0, th, tw, best, second, run_at, run_of, nruns,
+                           do_marg, do_mt, acc)
     return nt, bad
 
 
 @njit(cache=True)
-def _mark_vertical(row, nxt, adj):
-    for ix in range(row.shape[0]):
-        a = row[ix]
-        b = nxt[ix]
+def _optional_sums(dflat, n, r0, tx0, th, tw, best, second, run_at, run_of, nruns, do_marg, do_mt,
+                   acc):
+    """Marginal and mean-time sums of a tile, over the runs the main pass recorded."""
+    for r in range(th):
+        row = _U(r * tw)
+        cell = _U((r0 + r) * n + tx0)
+        for q in range(nruns[r]):
+            mg = 0.0
+            mt = 0.0
+            for k in range(_U(run_at[r, q]), _U(run_at[r, q + 1])):
+                psi = dflat[cell + k]
+                b = best[row + k]
+                if do_marg:
+                    mg += psi * (second[row + k] - b)
+                if do_mt:
+                    mt += psi * np.sqrt(b)
+            i = run_of[r, q]
+            acc[i, 4] += mg
+            acc[i, 5] += mt
+
+
+@njit(cache=True, inline="always")
+def _link_runs(run_at, run_of, nruns, r, adj):
+    """Link the owners that face each other across rows r-1 and r, from both rows' runs."""
+    ia = 0
+    ib = 0
+    while ia < nruns[r - 1]:
+        a = run_of[r - 1, ia]
+        b = run_of[r, ib]
         if a != b:
-            adj[a, b] = True
-            adj[b, a] = True
+            _link(adj, a, b)
+        ea = run_at[r - 1, ia + 1]
+        eb = run_at[r, ib + 1]
+        if ea <= eb:
+            ia += 1
+        if eb <= ea:
+            ib += 1
 
 
 @njit(cache=True)
-def _finish(positions, px, py, act, nact, labels, adj, acc, tlist, nts, bads, dA, want_pairs):
+def _finish(px, py, act, labels, adj, acc, tlist, nts, bads, dA, want_pairs):
     """Reduce the chunks' sums in chunk order (so threads never change a bit) and derive outputs."""
     N = px.shape[0]
+    n = labels.shape[0]
     nchunk = nts.shape[0]
     for c in range(1, nchunk):
-        _mark_vertical(labels[c * _TILE - 1], labels[c * _TILE], adj)
+        above = labels[c * _TILE - 1]
+        below = labels[c * _TILE]
+        for ix in range(n):
+            if above[ix] != below[ix]:
+                _link(adj, above[ix], below[ix])
     tot = np.zeros((N, _NF))
     code = _OK
     for c in range(nchunk):
@@ -343,30 +412,28 @@ def _finish(positions, px, py, act, nact, labels, adj, acc, tlist, nts, bads, dA
             i = tlist[c, k]
             for f in range(_NF):
                 tot[i, f] += acc[c, i, f]
-    mass = np.empty(N)
+    # Rows: mass, cost, marginal, mean time (one array: each returned array costs a boxing).
+    sums = np.empty((4, N))
     centroid = np.empty((N, 2))
-    cost = np.empty(N)
-    marginal = np.empty(N)
-    mean_time = np.empty(N)
     for i in range(N):
         m = tot[i, 0]
-        mass[i] = m * dA
+        sums[0, i] = m * dA
         if m > 0.0:
             centroid[i, 0] = tot[i, 1] / m
             centroid[i, 1] = tot[i, 2] / m
         else:
             centroid[i, 0] = px[i]
             centroid[i, 1] = py[i]
-        cost[i] = tot[i, 3] * dA
-        marginal[i] = tot[i, 4] * dA
-        mean_time[i] = tot[i, 5] * dA
-    if nact < 2:
-        marginal[act[0]] = np.inf
+        sums[1, i] = tot[i, 3] * dA
+        sums[2, i] = tot[i, 4] * dA
+        sums[3, i] = tot[i, 5] * dA
+    if act.shape[0] < 2:
+        sums[2, act[0]] = np.inf
     if want_pairs:
         pairs = _pairs(adj)
     else:
         pairs = np.empty((0, 2), dtype=np.int64)
-    return code, mass, centroid, cost, adj, labels, marginal, mean_time, pairs
+    return code, sums, centroid, adj, labels, pairs
 
 
 @njit(cache=True)
@@ -390,80 +457,94 @@ def _pairs(adj):
 
 @njit(cache=True)
 def _failed(code, N, n):
-    return (code, np.zeros(N), np.zeros((N, 2)), np.zeros(N), np.zeros((N, N), dtype=np.bool_),
-            np.zeros((n, n), dtype=np.int32), np.zeros(N), np.zeros(N),
-            np.empty((0, 2), dtype=np.int64))
+    return (code, np.zeros((4, N)), np.zeros((N, 2)), np.zeros((N, N), dtype=np.bool_),
+            np.zeros((n, n), dtype=np.int32), np.empty((0, 2), dtype=np.int64))
+
+
+@njit(cache=True)
+def _setup(positions, speeds, density, h, active, do_marg):
+    """Checks, per-robot constants, output and per-chunk buffers, superblock candidate lists."""
+    n = density.shape[0]
+    N = positions.shape[0]
+    code, px, py, w, act, centres = _prepare(positions, speeds, active, n, h)
+    nchunk = (n + _TILE - 1) // _TILE
+    nsb = (n + _SUPER - 1) // _SUPER if N >= _SUPER_MIN_N and code == _OK else 0
+    # Candidates per superblock, packed (CSR) into a list that grows by doubling.
+    sb_ptr = np.zeros(nsb * nsb + 1, dtype=np.int64)
+    sb_list = np.empty(nsb * nsb * min(N, 64), dtype=np.int64)
+    out = np.empty(N, dtype=np.int64)
+    lbuf = np.empty(N)
+    for s in range(nsb * nsb):
+        m = _superblock(s, nsb, act, px, py, w, centres, do_marg, out, lbuf)
+        a = sb_ptr[s]
+        if a + m > sb_list.shape[0]:
+            grown = np.empty(max(2 * sb_list.shape[0], a + m), dtype=np.int64)
+            grown[:a] = sb_list[:a]
+            sb_list = grown
+        sb_list[a:a + m] = out[:m]
+        sb_ptr[s + 1] = a + m
+    return (code, px, py, w, act, centres, nsb, sb_ptr, sb_list,
+            np.empty((n, n), dtype=np.int32), np.zeros((N, N), dtype=np.bool_),
+            np.empty((nchunk, N, _NF)), np.zeros((nchunk, N), dtype=np.uint8),
+            np.empty((nchunk, N), dtype=np.int32), np.empty(nchunk, dtype=np.int64),
+            np.empty(nchunk, dtype=np.bool_))
 
 
 @njit(cache=True)
 def _core_serial(positions, speeds, density, h, active, do_marg, do_mt, want_pairs):
-    n = density.shape[0]
-    N = positions.shape[0]
-    code, px, py, w, act, nact, centres = _prepare(positions, speeds, active, n, h)
+    (code, px, py, w, act, centres, nsb, sb_ptr, sb_list, labels, adj, acc, touched, tlist, nts,
+     bads) = _setup(positions, speeds, density, h, active, do_marg)
     if code != _OK:
-        return _failed(code, N, n)
-    prune = N >= _PRUNE_MIN_N
-    nchunk = (n + _TILE - 1) // _TILE
-    labels = np.empty((n, n), dtype=np.int32)
-    adj = np.zeros((N, N), dtype=np.bool_)
-    acc = np.empty((nchunk, N, _NF))
-    touched = np.zeros((nchunk, N), dtype=np.uint8)
-    tlist = np.empty((nchunk, N), dtype=np.int32)
-    nts = np.empty(nchunk, dtype=np.int64)
-    bads = np.empty(nchunk, dtype=np.bool_)
-    for c in range(nchunk):
-        nts[c], bads[c] = _chunk(c, px, py, w, act, nact, centres, density, prune, do_marg, do_mt,
-                                 labels, adj, acc[c], touched[c], tlist[c])
-    return _finish(positions, px, py, act, nact, labels, adj, acc, tlist, nts, bads, h * h,
-                   want_pairs)
+        return _failed(code, positions.shape[0], density.shape[0])
+    fbuf, lab, run_at, run_of, nruns, cand, lbuf = _scratch(positions.shape[0])
+    for c in range(nts.shape[0]):
+        nts[c], bads[c] = _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb,
+                                 do_marg, do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf,
+                                 lab, run_at, run_of, nruns, cand, lbuf)
+    return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
+@njit(cache=True)
+def _own_chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels,
+               adj, acc, touched, tlist, nts, bads):
+    """:func:`_chunk` with scratch of its own, for one parallel task."""
+    fbuf, lab, run_at, run_of, nruns, cand, lbuf = _scratch(px.shape[0])
+    nts[c], bads[c] = _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg,
+                             do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf, lab, run_at,
+                             run_of, nruns, cand, lbuf)
+
+
+# The parallel drivers keep their prange bodies to one call, with the index cast: numba types a
+# prange index as int64 in one pass and uint64 in another, and would compile the callee twice.
 @njit(cache=True, parallel=True)
 def _core_parallel(positions, speeds, density, h, active, do_marg, do_mt, want_pairs):
-    n = density.shape[0]
-    N = positions.shape[0]
-    code, px, py, w, act, nact, centres = _prepare(positions, speeds, active, n, h)
+    (code, px, py, w, act, centres, nsb, sb_ptr, sb_list, labels, adj, acc, touched, tlist, nts,
+     bads) = _setup(positions, speeds, density, h, active, do_marg)
     if code != _OK:
-        return _failed(code, N, n)
-    prune = N >= _PRUNE_MIN_N
-    nchunk = (n + _TILE - 1) // _TILE
-    labels = np.empty((n, n), dtype=np.int32)
-    adj = np.zeros((N, N), dtype=np.bool_)
-    acc = np.empty((nchunk, N, _NF))
-    touched = np.zeros((nchunk, N), dtype=np.uint8)
-    tlist = np.empty((nchunk, N), dtype=np.int32)
-    nts = np.empty(nchunk, dtype=np.int64)
-    bads = np.empty(nchunk, dtype=np.bool_)
+        return _failed(code, positions.shape[0], density.shape[0])
     # Chunks write disjoint label rows and only ever set adjacency entries to True, so the
     # threads' interleaving cannot change any output.
-    for c in prange(nchunk):
-        nt, bad = _chunk(c, px, py, w, act, nact, centres, density, prune, do_marg, do_mt,
-                         labels, adj, acc[c], touched[c], tlist[c])
-        nts[c] = nt
-        bads[c] = bad
-    return _finish(positions, px, py, act, nact, labels, adj, acc, tlist, nts, bads, h * h,
-                   want_pairs)
+    for c in prange(nts.shape[0]):
+        _own_chunk(np.int64(c), px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg,
+                   do_mt, labels, adj, acc, touched, tlist, nts, bads)
+    return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
 @njit(cache=True, parallel=True)
-def _batch_parallel(positions, speeds, densities, h, active, do_marg):
-    B, N = speeds.shape
-    mass = np.empty((B, N))
-    centroid = np.empty((B, N, 2))
-    cost = np.empty((B, N))
-    adjacency = np.empty((B, N, N), dtype=np.bool_)
-    marginal = np.empty((B, N))
-    codes = np.empty(B, dtype=np.int64)
-    for b in prange(B):
-        out = _core_serial(positions[b], speeds[b], densities[b], h, active[b], do_marg, False,
-                           False)
-        codes[b] = out[0]
-        mass[b] = out[1]
-        centroid[b] = out[2]
-        cost[b] = out[3]
-        adjacency[b] = out[4]
-        marginal[b] = out[6]
-    return codes, mass, centroid, cost, adjacency, marginal
+def _batch_parallel(positions, speeds, densities, h, active, do_marg, off, codes, mass, centroid,
+                    cost, adjacency, marginal):
+    # ``off`` (False) is passed in rather than written here: a literal argument would make numba
+    # compile _core_serial and everything under it a second time, specialised on the constant.
+    for b in prange(codes.shape[0]):
+        e = np.int64(b)
+        code, sums, cen, adj, _, _ = _core_serial(positions[e], speeds[e], densities[e], h,
+                                                  active[e], do_marg, off, off)
+        codes[e] = code
+        mass[e] = sums[0]
+        cost[e] = sums[1]
+        marginal[e] = sums[2]
+        centroid[e] = cen
+        adjacency[e] = adj
 
 
 # ---- Python entry points -----------------------------------------------------------------------
@@ -474,7 +555,8 @@ def _as_array(value, name: str, ndim: int) -> np.ndarray:
         raise ValueError(f"{name} must be an array of real numbers, got {value!r}") from None
     if a.ndim != ndim:
         raise ValueError(f"{name} must be a {ndim}-D array, got shape {a.shape}")
-    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+    # numba compiles read-only or non-contiguous arrays as other types: copy, not recompile.
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, order="C")
 
 
 def _coerce(positions, speeds, density, side, active, batch: bool):
@@ -508,7 +590,8 @@ def _coerce(positions, speeds, density, side, active, batch: bool):
         if act.dtype != np.bool_ or act.shape != pos.shape[:-1]:
             raise ValueError(f"active must be a bool array of shape {pos.shape[:-1]}, "
                              f"got dtype {act.dtype} and shape {act.shape}")
-        act = np.ascontiguousarray(act)
+        if not (act.flags.c_contiguous and act.flags.writeable):
+            act = np.array(act, order="C")
     return pos, spd, dens, s / n, act
 
 
@@ -517,9 +600,9 @@ def _message(code: int, index: str = "", density: str = "density") -> str:
                                   density=f"{density}{index}", active=f"active{index}")
 
 
-def _uses_parallel(N: int, n: int) -> bool:
-    per_cell = N if N < _PRUNE_MIN_N else min(N, _PRUNED_COST)
-    return per_cell * n * n > _PARALLEL_WORK and n > _TILE
+def _uses_parallel(n: int) -> bool:
+    """Both cores or one, by grid size (results are bit-identical either way)."""
+    return n * n >= _PARALLEL_CELLS and numba.get_num_threads() > 1
 
 
 def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, side: float, *,
@@ -538,15 +621,20 @@ def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, si
 
     Raises:
         ValueError: naming the argument when a shape or value is not allowed.
+
+    Grids of 250 000 cells (500²) or more use both cores (numba ``prange``); the result is bit-identical
+    to one core's. Set ``NUMBA_NUM_THREADS=1`` (or ``numba.set_num_threads(1)``) where many envs
+    already share the cores, e.g. one process per env. numba's default ``workqueue`` threading
+    layer must not be entered from two Python threads at once.
     """
     pos, spd, dens, h, act = _coerce(positions, speeds, density, side, active, False)
-    core = _core_parallel if _uses_parallel(pos.shape[0], dens.shape[0]) else _core_serial
-    code, mass, cen, cost, adj, labels, marg, mt, pairs = core(
-        pos, spd, dens, h, act, bool(marginal), bool(mean_time), True)
+    core = _core_parallel if _uses_parallel(dens.shape[0]) else _core_serial
+    code, sums, cen, adj, labels, pairs = core(pos, spd, dens, h, act, bool(marginal),
+                                               bool(mean_time), True)
     if code:
         raise ValueError(_message(code))
-    return CellStats(mass, cen, cost, pairs, adj, labels, marg if marginal else None,
-                     mt if mean_time else None)
+    return CellStats(sums[0], cen, sums[1], pairs, adj, labels, sums[2] if marginal else None,
+                     sums[3] if mean_time else None)
 
 
 def partition_batch(positions: np.ndarray, speeds: np.ndarray, densities: np.ndarray,
@@ -557,7 +645,15 @@ def partition_batch(positions: np.ndarray, speeds: np.ndarray, densities: np.nda
     Bit-identical to calling :func:`partition` on each env in turn.
     """
     pos, spd, dens, h, act = _coerce(positions, speeds, densities, side, active, True)
-    codes, mass, cen, cost, adj, marg = _batch_parallel(pos, spd, dens, h, act, bool(marginal))
+    B, N = spd.shape
+    codes = np.empty(B, dtype=np.int64)
+    mass = np.empty((B, N))
+    cen = np.empty((B, N, 2))
+    cost = np.empty((B, N))
+    adj = np.empty((B, N, N), dtype=np.bool_)
+    marg = np.empty((B, N))
+    _batch_parallel(pos, spd, dens, h, act, bool(marginal), False, codes, mass, cen, cost, adj,
+                    marg)
     bad = np.flatnonzero(codes)
     if bad.size:
         b = int(bad[0])
@@ -619,11 +715,8 @@ def partition_numpy(positions: np.ndarray, speeds: np.ndarray, density: np.ndarr
     a = np.concatenate([labels[:, :-1].ravel(), labels[:-1, :].ravel()])
     b = np.concatenate([labels[:, 1:].ravel(), labels[1:, :].ravel()])
     diff = a != b
-    lo = np.minimum(a[diff], b[diff]).astype(np.int64)
-    hi = np.maximum(a[diff], b[diff]).astype(np.int64)
-    code = np.unique(lo * N + hi)
-    neighbors = np.stack([code // N, code % N], axis=1).reshape(-1, 2)
     adjacency = np.zeros((N, N), dtype=bool)
-    adjacency[neighbors[:, 0], neighbors[:, 1]] = True
-    adjacency[neighbors[:, 1], neighbors[:, 0]] = True
+    adjacency[a[diff], b[diff]] = True
+    adjacency |= adjacency.T
+    neighbors = np.argwhere(np.triu(adjacency)).astype(np.int64)
     return CellStats(mass * dA, centroid, cost, neighbors, adjacency, labels, marg, mt)

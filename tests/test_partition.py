@@ -1,0 +1,356 @@
+"""The partition kernel against the numpy reference, its properties, and its input checks."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tocc_env import partition as part
+from tocc_env.partition import partition, partition_batch, partition_numpy
+
+FIELDS = ("mass", "centroid", "cost", "marginal", "mean_time")
+
+
+def assert_same(a, b, rtol=1e-9):
+    """Kernel vs reference: identical labels and pairs, integrals within ``rtol``."""
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.neighbors, b.neighbors)
+    np.testing.assert_array_equal(a.adjacency, b.adjacency)
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            np.testing.assert_allclose(x, y, rtol=rtol, atol=0, err_msg=name)
+
+
+def check(positions, speeds, density, side, **kw):
+    a = partition(positions, speeds, density, side, marginal=True, mean_time=True, **kw)
+    b = partition_numpy(positions, speeds, density, side, marginal=True, mean_time=True, **kw)
+    assert_same(a, b)
+    return a
+
+
+def random_case(rng, N, n, side=100.0, lo=0.0, hi=100.0):
+    return (rng.uniform(lo, hi, (N, 2)), rng.uniform(5.0, 15.0, N), rng.uniform(0, 1, (n, n)),
+            side)
+
+
+@st.composite
+def cases(draw):
+    N = draw(st.integers(1, 12))
+    n = draw(st.integers(1, 40))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    side = draw(st.sampled_from([1.0, 10.0, 100.0]))
+    # Robots may sit outside Q; a lattice of half cells makes exact ties likely.
+    if draw(st.booleans()):
+        pos = rng.uniform(-0.2 * side, 1.2 * side, (N, 2))
+    else:
+        pos = rng.integers(-2, 2 * n + 2, (N, 2)) * (side / n / 2)
+    speeds = (np.full(N, draw(st.sampled_from([1.0, 8.0, 10.0]))) if draw(st.booleans())
+              else rng.uniform(0.5, 20.0, N))
+    dens = rng.uniform(0, 1, (n, n)) * (rng.uniform(0, 1, (n, n)) < draw(st.floats(0.1, 1.0)))
+    active = rng.uniform(0, 1, N) < 0.8
+    active[rng.integers(N)] = True
+    return pos, speeds, dens, side, (active if draw(st.booleans()) else None)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cases())
+def test_kernel_matches_numpy_reference(case):
+    pos, speeds, dens, side, active = case
+    check(pos, speeds, dens, side, active=active)
+
+
+def test_flags_off_give_none_and_same_core():
+    pos, spd, dens, side = random_case(np.random.default_rng(1), 5, 30)
+    a = partition(pos, spd, dens, side)
+    b = partition(pos, spd, dens, side, marginal=True, mean_time=True)
+    assert a.marginal is None and a.mean_time is None
+    for name in ("mass", "centroid", "cost", "labels", "neighbors"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert_same(a, partition_numpy(pos, spd, dens, side))
+
+
+def test_exact_ties_go_to_the_lowest_index():
+    # h = 1: cell centres at k + 0.5. Robots 1 cell either side of the column x = 4.5, equal
+    # speeds: that column is an exact tie, which robot 0 (the lower index) must win.
+    n = 10
+    dens = np.ones((n, n))
+    for order in ([0, 1], [1, 0]):
+        pos = np.array([[3.5, 4.5], [5.5, 4.5]])[order]
+        st_ = check(pos, np.ones(2), dens, float(n))
+        assert (st_.labels[:, 4] == 0).all()
+    # Four robots symmetric about a cell centre: the centre cell is a 4-way tie.
+    pos = np.array([[4.5, 3.5], [3.5, 4.5], [5.5, 4.5], [4.5, 5.5]])
+    st_ = check(pos, np.full(4, 2.0), dens, float(n))
+    assert st_.labels[4, 4] == 0
+
+
+def test_coincident_robots_one_owns_nothing():
+    rng = np.random.default_rng(2)
+    pos = np.array([[30.0, 40.0], [30.0, 40.0], [70.0, 60.0]])
+    st_ = check(pos, np.array([10.0, 10.0, 9.0]), rng.uniform(0, 1, (50, 50)), 100.0)
+    assert st_.mass[1] == 0.0 and st_.cost[1] == 0.0 and st_.marginal[1] == 0.0
+    np.testing.assert_array_equal(st_.centroid[1], pos[1])
+    assert not st_.adjacency[1].any()
+    assert np.isfinite(st_.centroid).all() and np.isfinite(st_.marginal[[0, 2]]).all()
+    # Robot 0's runner-up everywhere in its cell is robot 1, at the same time: marginal 0.
+    assert st_.marginal[0] == 0.0
+
+
+def test_single_robot_owns_everything():
+    rng = np.random.default_rng(3)
+    dens = rng.uniform(0, 1, (20, 20))
+    st_ = check(np.array([[150.0, -20.0]]), np.array([3.0]), dens, 100.0)
+    assert (st_.labels == 0).all()
+    assert st_.marginal[0] == np.inf
+    assert st_.neighbors.shape == (0, 2) and st_.adjacency.shape == (1, 1)
+    assert not st_.adjacency[0, 0]
+    np.testing.assert_allclose(st_.total_mass, dens.sum() * 25.0, rtol=1e-12)
+
+
+def test_zero_density_cells_and_robots():
+    pos = np.array([[10.0, 10.0], [90.0, 90.0]])
+    dens = np.zeros((16, 16))
+    dens[:4, :4] = 1.0
+    st_ = check(pos, np.ones(2), dens, 100.0)
+    assert st_.mass[1] == 0.0
+    np.testing.assert_array_equal(st_.centroid[1], pos[1])
+
+
+def test_inactive_robots_own_nothing_and_equal_their_removal():
+    rng = np.random.default_rng(4)
+    pos, spd, dens, side = random_case(rng, 7, 48)
+    active = np.array([True, False, True, True, False, True, True])
+    st_ = check(pos, spd, dens, side, active=active)
+    off = ~active
+    assert (st_.mass[off] == 0).all() and (st_.cost[off] == 0).all()
+    assert (st_.marginal[off] == 0).all() and (st_.mean_time[off] == 0).all()
+    np.testing.assert_array_equal(st_.centroid[off], pos[off])
+    assert not st_.adjacency[off].any()
+    keep = np.flatnonzero(active)
+    sub = partition(pos[keep], spd[keep], dens, side, marginal=True)
+    np.testing.assert_array_equal(keep[sub.labels], st_.labels)
+    np.testing.assert_allclose(st_.mass[keep], sub.mass, rtol=1e-12)
+    np.testing.assert_allclose(st_.marginal[keep], sub.marginal, rtol=1e-12)
+    np.testing.assert_array_equal(keep[sub.neighbors], st_.neighbors)
+
+
+def test_sole_active_robot_has_infinite_marginal():
+    pos, spd, dens, side = random_case(np.random.default_rng(5), 4, 20)
+    active = np.array([False, False, True, False])
+    st_ = check(pos, spd, dens, side, active=active)
+    assert st_.marginal[2] == np.inf and (st_.marginal[[0, 1, 3]] == 0).all()
+    assert (st_.labels == 2).all()
+
+
+@pytest.mark.parametrize("N, n", [(300, 128), (100, 200), (12, 512), (9, 17)])
+def test_pruned_superblock_and_parallel_paths_match_reference(N, n):
+    # 300 on 128²: tile pruning; 100 on 200²: superblocks too; 12 on 512²: both cores; 9 on 17²:
+    # partial tiles at the edges.
+    rng = np.random.default_rng(N + n)
+    check(*random_case(rng, N, n, lo=-5.0, hi=105.0))
+
+
+def test_robots_far_outside_and_clustered():
+    rng = np.random.default_rng(6)
+    pos = np.concatenate([rng.normal(50, 0.5, (20, 2)), [[1e4, -1e4], [-300.0, 50.0]]])
+    spd = rng.uniform(1, 20, len(pos))
+    check(pos, spd, rng.uniform(0, 1, (70, 70)), 100.0)
+
+
+def test_serial_and_parallel_paths_are_bit_identical():
+    for N, n in [(4, 100), (64, 150), (130, 260)]:
+        rng = np.random.default_rng(N)
+        pos, spd, dens, side, act = part._coerce(*random_case(rng, N, n), None, False)
+        for flags in ((False, False), (True, True)):
+            a = part._core_serial(pos, spd, dens, side / n, act, *flags, True)
+            b = part._core_parallel(pos, spd, dens, side / n, act, *flags, True)
+            for x, y in zip(a, b):
+                assert np.array_equal(x, y), (N, n, flags)
+    assert part._uses_parallel(512) == (numba.get_num_threads() > 1)
+    assert not part._uses_parallel(400)
+
+
+def test_batch_equals_a_loop_of_partition():
+    rng = np.random.default_rng(7)
+    B, N, n = 5, 6, 40
+    pos = rng.uniform(0, 100, (B, N, 2))
+    spd = rng.uniform(5, 15, (B, N))
+    dens = rng.uniform(0, 1, (B, n, n))
+    active = rng.uniform(0, 1, (B, N)) < 0.7
+    active[:, 0] = True
+    for act in (None, active):
+        out = partition_batch(pos, spd, dens, 100.0, active=act, marginal=True)
+        assert out.mass.shape == (B, N) and out.adjacency.shape == (B, N, N)
+        for b in range(B):
+            ref = partition(pos[b], spd[b], dens[b], 100.0, marginal=True,
+                            active=None if act is None else act[b])
+            for name in ("mass", "centroid", "cost", "adjacency", "marginal"):
+                np.testing.assert_array_equal(getattr(out, name)[b], getattr(ref, name))
+        np.testing.assert_allclose(out.time_cost, out.cost.sum(1))
+    assert partition_batch(pos, spd, dens, 100.0).marginal is None
+
+
+# ---- properties ---------------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 20), st.integers(2, 60), st.integers(0, 2**32 - 1))
+def test_partition_properties(N, n, seed):
+    rng = np.random.default_rng(seed)
+    pos, spd, dens, side = random_case(rng, N, n)
+    st_ = partition(pos, spd, dens, side, marginal=True)
+    dA = (side / n) ** 2
+    assert st_.labels.dtype == np.int32 and st_.labels.shape == (n, n)
+    assert ((st_.labels >= 0) & (st_.labels < N)).all()
+    np.testing.assert_allclose(st_.total_mass, dens.sum() * dA, rtol=1e-12)
+    owned = np.bincount(st_.labels.ravel(), minlength=N) > 0
+    assert (st_.mass[~owned] == 0).all()
+    assert st_.time_cost >= 0 and (st_.cost >= 0).all()
+    assert (st_.marginal >= 0).all()
+    adj = st_.adjacency
+    assert adj.dtype == bool and (adj == adj.T).all() and not adj.diagonal().any()
+    nb = st_.neighbors
+    assert nb.dtype == np.int64 and (nb[:, 0] < nb[:, 1]).all()
+    assert (np.lexsort(nb.T[::-1]) == np.arange(len(nb))).all()
+    np.testing.assert_array_equal(np.argwhere(np.triu(adj)), nb)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 15), st.integers(2, 50), st.integers(0, 2**32 - 1),
+       st.sampled_from([0.5, 1.0, 2.0, 8.0]))
+def test_equal_speeds_give_the_ordinary_voronoi_partition(N, n, seed, v):
+    # A power-of-two speed scales every squared distance exactly, so the order is untouched.
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-10, 110, (N, 2))
+    c = (np.arange(n) + 0.5) * (100.0 / n)
+    qx, qy = np.meshgrid(c, c)
+    d2 = (qx[None] - pos[:, 0, None, None]) ** 2 + (qy[None] - pos[:, 1, None, None]) ** 2
+    labels = partition(pos, np.full(N, v), np.ones((n, n)), 100.0).labels
+    np.testing.assert_array_equal(labels, d2.argmin(axis=0))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_marginal_is_the_cost_of_removing_the_robot(seed):
+    rng = np.random.default_rng(seed)
+    N = 6
+    pos, spd, dens, side = random_case(rng, N, 64)
+    st_ = partition(pos, spd, dens, side, marginal=True)
+    for i in range(N):
+        mask = np.ones(N, bool)
+        mask[i] = False
+        without = partition(pos, spd, dens, side, active=mask).time_cost
+        # A difference of two sums: compare relative to their size (it cancels).
+        assert abs((without - st_.time_cost) - st_.marginal[i]) <= 1e-9 * without
+
+
+def test_mean_time_is_integral_of_time():
+    rng = np.random.default_rng(8)
+    pos, spd, dens, side = random_case(rng, 5, 40)
+    st_ = partition(pos, spd, dens, side, mean_time=True)
+    # Jensen: (∫ t ψ)² ≤ ∫ t² ψ · ∫ ψ, per cell.
+    assert (st_.mean_time ** 2 <= st_.cost * st_.mass * (1 + 1e-12)).all()
+    assert (st_.mean_time >= 0).all()
+
+
+def test_repeated_calls_are_identical_and_inputs_untouched():
+    rng = np.random.default_rng(9)
+    pos, spd, dens, side = random_case(rng, 70, 150)
+    copies = pos.copy(), spd.copy(), dens.copy()
+    a = partition(pos, spd, dens, side, marginal=True)
+    b = partition(pos, spd, dens, side, marginal=True)
+    for name in FIELDS[:4] + ("labels", "neighbors", "adjacency"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    for x, y in zip(copies, (pos, spd, dens)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_accepts_lists_float32_and_non_contiguous_input():
+    rng = np.random.default_rng(10)
+    pos, spd, dens, side = random_case(rng, 3, 20)
+    spd32 = spd.astype(np.float32)
+    ref = partition(pos, spd32.astype(np.float64), dens, side)
+    big = np.zeros((20, 40))
+    big[:, ::2] = dens
+    other = partition(pos.tolist(), spd32, big[:, ::2], side)
+    np.testing.assert_array_equal(ref.labels, other.labels)
+    np.testing.assert_array_equal(ref.mass, other.mass)
+    frozen = dens.copy()
+    frozen.setflags(write=False)
+    np.testing.assert_array_equal(ref.cost, partition(pos, spd32, frozen, side).cost)
+    assert len(part._core_serial.signatures) == 1  # no extra specialisation compiled
+
+
+# ---- input checks -------------------------------------------------------------------------------
+GOOD = (np.array([[10.0, 10.0], [60.0, 70.0]]), np.array([8.0, 12.0]), np.ones((10, 10)), 100.0)
+
+
+def _with(index, value):
+    args = list(GOOD)
+    args[index] = value
+    return args
+
+
+BAD = [
+    (_with(0, np.array([[10.0, np.nan], [60.0, 70.0]])), "positions"),
+    (_with(0, np.array([[10.0, np.inf], [60.0, 70.0]])), "positions"),
+    (_with(0, np.zeros((2, 3))), "positions"),
+    (_with(0, np.zeros((0, 2))), "positions"),
+    (_with(0, np.zeros(4)), "positions"),
+    (_with(1, np.array([8.0, -1.0])), "speeds"),
+    (_with(1, np.array([8.0, 0.0])), "speeds"),
+    (_with(1, np.array([8.0, np.nan])), "speeds"),
+    (_with(1, np.array([8.0, np.inf])), "speeds"),
+    (_with(1, np.array([8.0, 1e-200])), "speeds"),
+    (_with(1, np.array([8.0, 9.0, 10.0])), "speeds"),
+    (_with(2, -np.ones((10, 10))), "density"),
+    (_with(2, np.full((10, 10), np.nan)), "density"),
+    (_with(2, np.full((10, 10), np.inf)), "density"),
+    (_with(2, np.ones((10, 11))), "density"),
+    (_with(2, np.ones(10)), "density"),
+    (_with(2, np.ones((0, 0))), "density"),
+    (_with(3, 0.0), "side"),
+    (_with(3, np.nan), "side"),
+    (_with(3, "wide"), "side"),
+]
+
+
+@pytest.mark.parametrize("fn", [partition, partition_numpy])
+@pytest.mark.parametrize("args, name", BAD)
+def test_bad_input_raises_naming_the_argument(fn, args, name):
+    with pytest.raises(ValueError, match=name):
+        fn(*args)
+
+
+@pytest.mark.parametrize("fn", [partition, partition_numpy])
+@pytest.mark.parametrize("active", [np.array([False, False]), np.array([1, 1]),
+                                    np.array([True, True, True])])
+def test_bad_active_raises(fn, active):
+    with pytest.raises(ValueError, match="active"):
+        fn(*GOOD, active=active)
+
+
+def test_one_negative_density_value_is_caught():
+    dens = np.ones((40, 40))
+    dens[37, 2] = -1e-300
+    with pytest.raises(ValueError, match="density"):
+        partition(GOOD[0], GOOD[1], dens, 100.0)
+
+
+def test_batch_errors_name_the_env():
+    pos = np.stack([GOOD[0], GOOD[0]])
+    spd = np.stack([GOOD[1], GOOD[1]])
+    dens = np.stack([GOOD[2], GOOD[2]])
+    spd[1, 0] = -1.0
+    with pytest.raises(ValueError, match=r"speeds\[1\]"):
+        partition_batch(pos, spd, dens, 100.0)
+    dens[0, 3, 3] = np.nan
+    with pytest.raises(ValueError, match=r"densities\[0\]"):
+        partition_batch(pos, spd, dens, 100.0)
+    with pytest.raises(ValueError, match="speeds"):
+        partition_batch(pos, spd[:, 0], dens, 100.0)
+    with pytest.raises(ValueError, match="densities"):
+        partition_batch(pos, spd, dens[:1], 100.0)
