@@ -475,7 +475,8 @@ def plot_time_cost(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
+    fig, (ax, rel) = plt.subplots(1, 2, figsize=(12, 4.5), dpi=110)
+    means: dict[str, np.ndarray] = {}
     for policy in dict.fromkeys(r["policy"] for r in rows):
         mine = [r for r in rows if r["policy"] == policy and r["scenario"] == "paper"]
         if not mine:
@@ -483,13 +484,29 @@ def plot_time_cost(rows: list[dict[str, Any]], path: Path) -> None:
         t = np.asarray(mine[0]["trace_time"])
         h = np.asarray([r["trace_time_cost"] for r in mine])
         mean, std = h.mean(axis=0), h.std(axis=0)
+        means[policy] = mean
         (line,) = ax.plot(t, mean, lw=1.5, label=f"{policy} (n={len(mine)})")
-        ax.fill_between(t, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
-    ax.set(xlabel="t (s)", ylabel="H_t", title="Time cost on the paper scenario (mean ± std over "
-           "start seeds)")
-    ax.set_ylim(bottom=0)
+        ax.fill_between(t, np.maximum(mean - std, 0.5 * mean), mean + std, color=line.get_color(),
+                        alpha=0.2, lw=0)
+    # Log scale: the analytic and learned policies differ by a few %, the floor policies by 2×.
+    ax.set_yscale("log")
+    ax.set(xlabel="t (s)", ylabel="H_t (log scale)", title="Time cost on the paper scenario "
+           "(mean ± std over start seeds)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    reference = means.get("fixed_time")
+    if reference is not None:
+        for policy, mean in means.items():
+            if policy not in ("random", "still"):
+                rel.plot(t, mean / reference, lw=1.5, label=policy,
+                         color=ax.lines[list(means).index(policy)].get_color())
+        rel.axhline(1.0, color="k", lw=0.8)
+        rel.set(xlabel="t (s)", ylabel="mean H_t / fixed_time's", title="Relative to fixed-time "
+                "(robust)")
+        rel.grid(alpha=0.3)
+        rel.legend(fontsize=8)
+    else:
+        rel.set_axis_off()
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
