@@ -92,8 +92,8 @@ def main() -> None:
         ("ParallelEnv.step (dict API)", par, f"{peak_step / 1e6:.3f} MB traced over 100 steps"),
         ("Gymnasium env step (make, wrappers)", gym, ""),
     ]
-    lines = [f"Paper preset: N = {sc.n_robots}, {sc.resolution}² grid; "
-             f"peak RSS of this process {rss_mb:.0f} MB.", "",
+    lines = [(f"Paper preset: N = {sc.n_robots}, {sc.resolution}² grid; "
+              f"peak RSS of this process {rss_mb:.0f} MB."), "",
              "| what | time per call | per second | × numpy partition | memory |",
              "|---|---:|---:|---:|---|"]
     for name, sec, mem in rows:

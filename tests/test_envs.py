@@ -54,7 +54,7 @@ def test_gymnasium_env_checker():
     obs, info = env.reset(seed=0)
     assert obs.shape == (4, env.unwrapped.sim.layout.size) and obs.dtype == np.float32
     assert env.action_space.shape == (4, 2)
-    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    obs, r, term, _, info = env.step(env.action_space.sample())
     assert r == pytest.approx(-info["time_cost"] / 1e4) and not term
 
 
@@ -64,7 +64,7 @@ def test_make_with_module_prefix_and_make_vec():
     venv = gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=2, scenario="paper", **SHORT)
     obs, _ = venv.reset(seed=0)
     assert obs.shape[0] == 2
-    obs, r, term, trunc, _ = venv.step(venv.action_space.sample())
+    obs, r, *_ = venv.step(venv.action_space.sample())
     assert r.shape == (2,)
     venv.close()
 

@@ -12,10 +12,11 @@ from tocc_env._validation import as_action, check_actions
 from tocc_env.parallel_env import reset_positions, resolve_scenario
 from tocc_env.scenario import Scenario
 from tocc_env.scenarios import RandomizedFamily
+from tocc_env.shell import SimShell
 from tocc_env.simulation import CoverageSim
 
 
-class CoverageEnv(gym.Env):
+class CoverageEnv(SimShell, gym.Env):
     """Time-optimal coverage, one agent commanding the whole robot team.
 
     ## Description
@@ -74,7 +75,6 @@ class CoverageEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, (n, d), np.float32)
         self._names = [f"robot_{i}" for i in range(n)]
         self._started = False
-        self._viewer = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -92,35 +92,6 @@ class CoverageEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(rewards[0]), False, truncated, self._info()
-
-    def render(self):
-        if self.render_mode is None:
-            return None
-        frame = self.sim.frame()
-        if self.render_mode == "rgb_array":
-            return frame
-        if self._viewer is None:
-            from tocc_env.rendering import HumanViewer
-            self._viewer = HumanViewer(title=f"tocc_env: {self.sim.scenario.name}")
-        self._viewer.show(frame)
-        return None
-
-    def close(self) -> None:
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
-    @property
-    def scenario(self) -> Scenario:
-        return self.sim.scenario
-
-    @property
-    def positions(self) -> np.ndarray:
-        return self.sim.positions.copy()
-
-    @property
-    def time(self) -> float:
-        return self.sim.time
 
     def _info(self) -> dict[str, Any]:
         st = self.sim.stats

@@ -13,7 +13,9 @@ from pettingzoo import ParallelEnv
 from tocc_env._validation import as_action, check_actions, check_keys, check_positions
 from tocc_env.incidents import Accident, summarize
 from tocc_env.scenario import Scenario
-from tocc_env.scenarios import RandomizedFamily, get as get_preset
+from tocc_env.scenarios import RandomizedFamily
+from tocc_env.scenarios import get as get_preset
+from tocc_env.shell import SimShell
 from tocc_env.simulation import CoverageSim
 
 
@@ -46,7 +48,7 @@ def reset_positions(options: dict | None, sim: CoverageSim) -> np.ndarray | None
     return check_positions(options["positions"], sim.scenario)
 
 
-class TOCCParallelEnv(ParallelEnv):
+class TOCCParallelEnv(SimShell, ParallelEnv):
     """Time-optimal coverage of a moving risk field by robots of different top speeds.
 
     ## Description
@@ -136,7 +138,6 @@ class TOCCParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(-np.inf, np.inf, (self.sim.state_size(),), np.float32)
         self._np_random, _ = seeding.np_random(None)
         self._started = False
-        self._viewer = None
 
     # ---- PettingZoo API -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -177,38 +178,6 @@ class TOCCParallelEnv(ParallelEnv):
         if not self._started:
             raise RuntimeError("state() called before reset()")
         return self.sim.state()
-
-    def render(self):
-        if self.render_mode is None:
-            return None
-        if not self._started:
-            raise RuntimeError("render() called before reset()")
-        frame = self.sim.frame()
-        if self.render_mode == "rgb_array":
-            return frame
-        if self._viewer is None:
-            from tocc_env.rendering import HumanViewer
-            self._viewer = HumanViewer(title=f"tocc_env: {self.scenario.name}")
-        self._viewer.show(frame)
-        return None
-
-    def close(self) -> None:
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
-    # ---- public state ---------------------------------------------------------------------------
-    @property
-    def scenario(self) -> Scenario:
-        return self.sim.scenario
-
-    @property
-    def positions(self) -> np.ndarray:
-        return self.sim.positions.copy()
-
-    @property
-    def time(self) -> float:
-        return self.sim.time
 
     @property
     def accident_log(self) -> list[Accident]:

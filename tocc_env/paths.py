@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Union
+from typing import Any, ClassVar
 
 from tocc_env._validation import check_keys, finite_float, point, positive_float
 
@@ -101,7 +101,7 @@ class WaypointPath:
         return self.waypoints[0]
 
 
-Path = Union[CirclePath, LinearPath, WaypointPath]
+Path = CirclePath | LinearPath | WaypointPath
 PATH_KINDS: dict[str, type] = {cls.kind: cls for cls in (CirclePath, LinearPath, WaypointPath)}
 
 

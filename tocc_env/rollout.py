@@ -62,7 +62,7 @@ def run_episode(env: TOCCParallelEnv, policy: Policy, seed: int | None = None, *
     ``frame_every`` > 0 records an RGB frame every that many env steps (and the last state).
     """
     period = env.scenario.step_period
-    repeat = int(round(policy.control_period / period))
+    repeat = round(policy.control_period / period)
     if repeat < 1 or abs(repeat * period - policy.control_period) > 1e-9 * max(1.0, repeat):
         raise ValueError(f"policy {policy.name!r} acts every {policy.control_period} s, which is not "
                          f"a whole number of env steps of {period} s")
@@ -93,7 +93,7 @@ def run_episode(env: TOCCParallelEnv, policy: Policy, seed: int | None = None, *
             actions = policy(obs)
             t_policy += _time.perf_counter() - t0
         t0 = _time.perf_counter()
-        obs, _, _, trunc, _ = env.step(actions)
+        obs, *_ = env.step(actions)
         t_env += _time.perf_counter() - t0
         vel[k] = sim.velocity
         record(k + 1)

@@ -9,14 +9,19 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, fields, replace as _dc_replace
+from dataclasses import dataclass, field, fields
+from dataclasses import replace as _dc_replace
 from pathlib import Path as FilePath
 from typing import Any
 
 import numpy as np
 
 from tocc_env._validation import (
-    check_keys, finite_float, point, positive_float, positive_int,
+    check_keys,
+    finite_float,
+    point,
+    positive_float,
+    positive_int,
 )
 from tocc_env.risk import RiskObject
 
@@ -124,7 +129,7 @@ class Scenario:
     @property
     def max_steps(self) -> int:
         """Env steps per episode."""
-        return int(round(self.horizon / self.step_period))
+        return round(self.horizon / self.step_period)
 
     @property
     def speeds_array(self) -> np.ndarray:
