@@ -217,7 +217,7 @@ def pretrain_greedy(model: BaseAlgorithm, venv: VecNormalize, steps: int, *, see
     rng = np.random.default_rng(seed)
     venv.seed(seed)
     venv.reset()
-    experts = [make_policy("greedy", sim.scenario) for sim in base.sims]
+    experts = [make_policy("greedy", sc) for sc in base.scenarios]
     raw_obs, actions, rewards, dones = [], [], [], []
     for _ in range(max(1, steps // base.num_envs)):
         obs = venv.get_original_obs()
@@ -229,7 +229,7 @@ def pretrain_greedy(model: BaseAlgorithm, venv: VecNormalize, steps: int, *, see
         rewards.append(venv.get_original_reward())
         dones.append(done)
         for b in np.flatnonzero(done[::n]):
-            experts[b] = make_policy("greedy", base.sims[b].scenario)
+            experts[b] = make_policy("greedy", base.scenarios[b])
     returns = np.zeros((len(rewards), base.num_envs))
     scale = np.sqrt(venv.ret_rms.var + venv.epsilon)
     future = np.zeros(base.num_envs)

@@ -13,20 +13,28 @@ from stable_baselines3.common.vec_env import VecNormalize
 from agents.sb3_adapter import RobotVecEnv
 from tocc_env import RandomizedFamily, TOCCParallelEnv
 from tocc_env.scenarios import paper
+from tocc_env.vector_env import BatchedCoverageSim, CoverageSimLoop
 
 SHORT = {"frame_skip": 10, "horizon": 1.0, "resolution": 40}   # 10 steps per episode
 
 
 def _scenarios():
-    return [paper(**SHORT), RandomizedFamily(3, SHORT)]
+    # Batched, and on per-copy sims where the batch cannot run (the risk patch, accidents).
+    return [pytest.param(paper(**SHORT), {}, BatchedCoverageSim, id="paper"),
+            pytest.param(RandomizedFamily(3, SHORT), {}, BatchedCoverageSim, id="family"),
+            pytest.param(paper(**SHORT), {"risk_patch": 3}, CoverageSimLoop,
+                         id="paper-risk-patch"),
+            pytest.param(paper(accident_rate=2.0, **SHORT), {}, CoverageSimLoop,
+                         id="paper-accidents")]
 
 
-@pytest.mark.parametrize("scenario", _scenarios(), ids=["paper", "family"])
-def test_matches_parallel_env_by_hand(scenario):
+@pytest.mark.parametrize("scenario, options, sim", _scenarios())
+def test_matches_parallel_env_by_hand(scenario, options, sim):
     copies, seed, steps = 2, 7, 25   # crosses two auto-resets
-    venv = RobotVecEnv(scenario, copies)
+    venv = RobotVecEnv(scenario, copies, **options)
+    assert isinstance(venv.sim, sim)
     n = venv.n_robots
-    envs = [TOCCParallelEnv(scenario) for _ in range(copies)]
+    envs = [TOCCParallelEnv(scenario, **options) for _ in range(copies)]
     venv.seed(seed)
     got = venv.reset()
     want = [env.reset(seed=seed + b * n)[0] for b, env in enumerate(envs)]
@@ -73,6 +81,16 @@ def test_vecenv_sanity():
     assert venv.get_attr("render_mode") == [None] * 8
     assert venv.env_is_wrapped(VecNormalize) == [False] * 8
     assert venv.get_attr("n", indices=[0, 5]) == [4, 4]
+    assert venv.get_attr("scenario", indices=[3]) == [venv.scenarios[0]]
+    assert venv.get_attr("time_cost", indices=[4]) == [venv.sim.time_cost[1]]
+    np.testing.assert_array_equal(venv.env_method("state", indices=[6])[0],
+                                  venv.sim.world(1).state())
+    with pytest.raises(AttributeError, match="read-only"):
+        venv.set_attr("reward_scale", 1.0)
+    with pytest.raises(ValueError, match=r"\['5 \(copy 1 robot_1\)'\] contain NaN"):
+        bad = np.zeros((8, 2))
+        bad[5, 0] = np.nan
+        venv.step(bad)
     with pytest.raises(ValueError, match="NaN"):
         venv.step(np.full((8, 2), np.nan))
 

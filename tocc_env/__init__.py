@@ -4,7 +4,8 @@ An implementation of Sun et al., "Fixed-Time Coverage Control of Mobile Robot Ne
 the Time Cost Metric" (Sensors 2022) as PettingZoo and Gymnasium environments.
 
 - :func:`parallel_env` / :func:`env`: the multi-robot PettingZoo env (parallel / AEC);
-- ``gymnasium.make("tocc_env/Coverage-v0")``: the centralized Gymnasium env;
+- ``gymnasium.make("tocc_env/Coverage-v0")``: the centralized Gymnasium env, and
+  ``gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=B)`` its natively batched vector env;
 - :mod:`tocc_env.scenarios`: presets (``paper()``, ``randomized()``), :class:`Scenario`;
 - :mod:`tocc_env.metrics`: cells, H_t and response times of any configuration.
 """
@@ -22,9 +23,11 @@ from tocc_env.parallel_env import TOCCParallelEnv
 from tocc_env.risk import RiskObject
 from tocc_env.scenario import Scenario
 from tocc_env.scenarios import RandomizedFamily
+from tocc_env.vector_env import CoverageVectorEnv
 
-__all__ = ["CoverageEnv", "ObservationLayout", "RandomizedFamily", "RiskObject", "Scenario",
-           "TOCCParallelEnv", "env", "metrics", "parallel_env", "scenarios"]
+__all__ = ["CoverageEnv", "CoverageVectorEnv", "ObservationLayout", "RandomizedFamily",
+           "RiskObject", "Scenario", "TOCCParallelEnv", "env", "metrics", "parallel_env",
+           "scenarios"]
 __version__ = "0.1.0"
 
 
@@ -43,4 +46,5 @@ def env(scenario: str | Scenario | RandomizedFamily = "paper", render_mode: str 
 
 if "tocc_env/Coverage-v0" not in gymnasium.registry:
     gymnasium.register(id="tocc_env/Coverage-v0", entry_point="tocc_env.gym_env:CoverageEnv",
+                       vector_entry_point="tocc_env.vector_env:CoverageVectorEnv",
                        disable_env_checker=False)

@@ -74,19 +74,27 @@ def as_action(action: Any, who: str, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def check_actions(actions: np.ndarray, names: list[str], bound: float) -> np.ndarray:
-    """Reject NaN / inf rows and rows outside [-bound, bound], naming the robots at fault."""
+    """Reject NaN / inf rows and rows outside [-bound, bound], naming the robots at fault.
+
+    ``actions`` is (N, 2) for one team, or (B, N, 2) for B teams, whose culprits are then named
+    ``"env b robot_i"``; ``names`` are the N robots' names.
+    """
     if np.abs(actions).max() <= bound * (1.0 + 1e-6):   # NaN fails this comparison too
         return actions
-    bad = ~np.isfinite(actions).all(axis=1)
+    bad = ~np.isfinite(actions).all(axis=-1)
     if bad.any():
-        who = [names[i] for i in np.flatnonzero(bad)]
-        raise ValueError(f"action for {who} contains NaN or inf: {actions[bad].tolist()}")
-    out = np.abs(actions).max(axis=1) > bound * (1.0 + 1e-6)
+        raise ValueError(f"action for {_culprits(bad, names)} contains NaN or inf: "
+                         f"{actions[bad].tolist()}")
+    out = np.abs(actions).max(axis=-1) > bound * (1.0 + 1e-6)
     if out.any():
-        who = [names[i] for i in np.flatnonzero(out)]
-        raise ValueError(f"action for {who} = {actions[out].tolist()} is outside the action "
-                         f"space [-{bound}, {bound}]² (fractions of each robot's top speed)")
+        raise ValueError(f"action for {_culprits(out, names)} = {actions[out].tolist()} is outside "
+                         f"the action space [-{bound}, {bound}]² (fractions of each robot's top "
+                         f"speed)")
     return actions
+
+
+def _culprits(mask: np.ndarray, names: list[str]) -> list[str]:
+    return [(f"env {at[0]} " if len(at) > 1 else "") + names[at[-1]] for at in np.argwhere(mask)]
 
 
 def check_positions(positions: Any, scenario: Any) -> np.ndarray:

@@ -57,6 +57,15 @@ def _fill(obs, positions, speeds, side, elapsed, centroids, prev, period, mass, 
         obs[i, base + 4 * k + 1] = 1.0 if dispatched[i] else 0.0
 
 
+@njit(cache=True)
+def _fill_batch(obs, positions, speeds, side, elapsed, centroids, prev, period, mass, cost,
+                adjacency, dispatched, k):
+    # B teams in one call: the per-call dispatch, not the arithmetic, is what a Python loop costs.
+    for b in range(obs.shape[0]):
+        _fill(obs[b], positions[b], speeds[b], side, elapsed[b], centroids[b], prev[b], period,
+              mass[b], cost[b], adjacency[b], dispatched[b], k)
+
+
 @dataclass(frozen=True)
 class ObservationLayout:
     """Entries of one robot's observation vector, in order (lengths in brackets).
@@ -112,6 +121,25 @@ class ObservationLayout:
               mass, cost, adjacency, dispatched, self.n_neighbors)
         if self.patch:
             obs[:, self.slices["risk_patch"]] = self._patches(positions, side, density, labels)
+        return obs
+
+    def build_batch(self, *, positions: np.ndarray, speeds: np.ndarray, side: float,
+                    horizon: float, time: np.ndarray, centroids: np.ndarray,
+                    prev_centroids: np.ndarray, period: float, mass: np.ndarray, cost: np.ndarray,
+                    adjacency: np.ndarray, dispatched: np.ndarray, out: np.ndarray | None = None
+                    ) -> np.ndarray:
+        """:meth:`build` for B teams at once (every array gains a leading B axis, ``time`` is
+        (B,)): the (B, N, size) block, bit-identical to B calls of :meth:`build`.
+
+        Without the risk patch only: the patch needs each team's cell labels.
+        """
+        if self.patch:
+            raise ValueError("build_batch() has no risk patch (risk_patch must be 0): the patch "
+                             "needs each team's cell labels; build each team with build()")
+        b, n = speeds.shape
+        obs = np.empty((b, n, self.size), dtype=np.float32) if out is None else out
+        _fill_batch(obs, positions, speeds, side, time / horizon, centroids, prev_centroids,
+                    period, mass, cost, adjacency, dispatched, self.n_neighbors)
         return obs
 
     def _patches(self, positions: np.ndarray, side: float, density: np.ndarray,

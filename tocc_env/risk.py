@@ -7,11 +7,12 @@ outer product per object), pointwise, and samples points from ψ exactly (for ac
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from tocc_env._validation import check_keys, finite_float, positive_float
 from tocc_env.paths import Path, path_from_dict, path_to_dict
@@ -60,6 +61,15 @@ def _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, out):
             row = gy[j, iy]
             for ix in range(n):
                 out[iy, ix] += row * gx[j, ix]
+
+
+@njit(cache=True, parallel=True)
+def _separable_grids(axis, centers, amplitudes, inv_two_sigma2, counts, bases, out):
+    for b in prange(out.shape[0]):
+        e = np.int64(b)   # one index type, so numba compiles _separable_grid once
+        m = counts[e]
+        _separable_grid(axis, centers[e, :m], amplitudes[e, :m], inv_two_sigma2[e, :m], bases[e],
+                        out[e])
 
 
 def _normal_cdf(z: float) -> float:
@@ -137,3 +147,27 @@ class RiskField:
                     out[todo[ok], axis] = draw[ok]
                     todo = todo[~ok]
         return out
+
+
+def grid_batch(fields: Sequence[RiskField], times: Sequence[float], out: np.ndarray) -> np.ndarray:
+    """``fields[k].grid(times[k])`` into ``out[k]`` for every k, in one compiled pass on all cores.
+
+    The fields must share the grid (side and resolution); ``out`` is (K, n, n). Bit-identical to
+    K calls of :meth:`RiskField.grid`: the same kernel on the same numbers, one field per thread.
+    """
+    count = len(fields)
+    most = max(len(f.objects) for f in fields)
+    centers = np.zeros((count, most, 2))
+    amplitudes = np.zeros((count, most))
+    inv_two_sigma2 = np.zeros((count, most))
+    counts = np.empty(count, dtype=np.int64)
+    bases = np.empty(count)
+    for k, (f, t) in enumerate(zip(fields, times)):
+        m = counts[k] = len(f.objects)
+        if m:
+            centers[k, :m] = f.centers(float(t))
+            amplitudes[k, :m] = f._amplitudes
+            inv_two_sigma2[k, :m] = f._inv_two_sigma2
+        bases[k] = f.base_risk
+    _separable_grids(fields[0].axis, centers, amplitudes, inv_two_sigma2, counts, bases, out)
+    return out

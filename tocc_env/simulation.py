@@ -32,20 +32,9 @@ class CoverageSim:
 
     def __init__(self, scenario: Scenario | RandomizedFamily, *, reward: str = "team",
                  reward_scale: float = 1e4, n_neighbors: int = 4, risk_patch: int = 0):
-        if not isinstance(scenario, (Scenario, RandomizedFamily)):
-            raise TypeError(f"scenario must be a Scenario, a RandomizedFamily or a preset name, "
-                            f"got {scenario!r}")
-        if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}; allowed: {list(REWARDS)}")
-        self.family = scenario if isinstance(scenario, RandomizedFamily) else None
-        self.scenario: Scenario = (scenario.sample(np.random.default_rng(0)) if self.family
-                                   else scenario)
-        if reward == "marginal" and self.scenario.n_robots < 2:
-            raise ValueError("reward='marginal' needs at least 2 robots (it is H_t without the "
-                             "robot minus H_t)")
+        self.family, self.scenario, self.reward_scale, self.layout = configure(
+            scenario, reward, reward_scale, n_neighbors, risk_patch)
         self.reward = reward
-        self.reward_scale = positive_float(reward_scale, "reward_scale")
-        self.layout = ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch)
         self.n = self.scenario.n_robots
         self.positions = np.zeros((self.n, 2))
         self.time = 0.0
@@ -63,25 +52,42 @@ class CoverageSim:
 
     # ---- state transitions ---------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, positions: np.ndarray | None = None) -> np.ndarray:
-        if self.family is not None:
-            self.scenario = self.family.sample(rng)
+        self.scenario, start = draw_world(
+            self.scenario if self.family is None else self.family, rng, positions)
         sc = self.scenario
-        if positions is not None:
-            self.positions = np.array(positions, dtype=float)
-        elif sc.initial_positions is None:
-            self.positions = rng.uniform(0.0, sc.side, size=(self.n, 2))
-        else:
-            self.positions = np.array(sc.initial_positions, dtype=float)
-        self.time, self.steps = 0.0, 0
-        self._speeds = sc.speeds_array
         # A child stream: accidents never shift the draws of start positions or worlds.
         self._incident_rng = rng.spawn(1)[0] if sc.accident_rate > 0 else None
         self.incidents = IncidentManager(sc, self._incident_rng) if self._incident_rng else None
+        self._enter(start, 0)
+        self._prev_centroids = self.stats.centroid.copy()
+        return self.observations()
+
+    def restore(self, positions: np.ndarray, steps: int, prev_centroids: np.ndarray,
+                velocity: np.ndarray) -> np.ndarray:
+        """Put this world into a phase-1 state reached elsewhere and return its observations.
+
+        For a fixed scenario without accidents: ``positions`` (N, 2) after ``steps`` env steps,
+        ``prev_centroids`` (N, 2) the centroids one step earlier, ``velocity`` (N, 2) the last
+        command. :meth:`~tocc_env.vector_env.BatchedCoverageSim.world` hands out its worlds so.
+        """
+        if self.family is not None or self.scenario.accident_rate > 0:
+            raise ValueError("restore() needs a fixed scenario without accidents (accident_rate "
+                             "= 0): a family or accidents in flight carry state it cannot set")
+        self.incidents, self._incident_rng = None, None
+        self._enter(np.array(positions, dtype=float), steps)
+        self._prev_centroids = np.array(prev_centroids, dtype=float)
+        self.velocity = np.array(velocity, dtype=float)
+        return self.observations()
+
+    def _enter(self, positions: np.ndarray, steps: int) -> None:
+        sc = self.scenario
+        self.positions = positions
+        self.steps = steps
+        self.time = steps * sc.step_period
+        self._speeds = sc.speeds_array
         self.resolved = ()
         self.density = np.empty((sc.resolution, sc.resolution))
         self._update_partition()
-        self._prev_centroids = self.stats.centroid.copy()
-        return self.observations()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """Advance one env step under ``actions`` (N, 2), fractions of each robot's top speed."""
@@ -105,11 +111,8 @@ class CoverageSim:
         sc.risk.grid(self.time, out=self.density)
         self.stats = partition(self.positions, self._speeds, self.density, sc.side,
                                active=self._covering(), marginal=self.reward == "marginal")
-        st = self.stats
-        self.time_cost = float(st.cost.sum())
-        m = float(st.mass.sum())
-        # sqrt(H_t / M): the RMS time for the first robot to reach an accident drawn from ψ.
-        self.rms_response_time = float(np.sqrt(self.time_cost / m)) if m > 0 else 0.0
+        time_cost, rms = coverage_summary(self.stats.cost, self.stats.mass)
+        self.time_cost, self.rms_response_time = float(time_cost), float(rms)
 
     def _covering(self) -> np.ndarray | None:
         """Robots in the partition: ``None`` (all) unless some are away at accidents.
@@ -156,12 +159,8 @@ class CoverageSim:
             dispatched=self.dispatched, density=self.density, labels=st.labels)
 
     def rewards(self) -> np.ndarray:
-        st = self.stats
-        if self.reward == "team":
-            return np.full(self.n, -self.time_cost / self.reward_scale)
-        if self.reward == "marginal":
-            return st.marginal / self.reward_scale
-        return -st.cost / self.reward_scale
+        return reward_values(self.reward, self.reward_scale, self.time_cost, self.stats.cost,
+                             self.stats.marginal)
 
     def robot_info(self, i: int) -> dict[str, Any]:
         st = self.stats
@@ -195,3 +194,58 @@ class CoverageSim:
         """positions (2N) + speed ratios (N) + centroid offsets (2N) + mass shares (N) +
         dispatched flags (N) + elapsed fraction (1)."""
         return 7 * self.n + 1
+
+
+def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: float,
+              n_neighbors: int, risk_patch: int
+              ) -> tuple[RandomizedFamily | None, Scenario, float, ObservationLayout]:
+    """Check a sim's options: (the family or ``None``, the first world, the reward scale, the
+    observation layout)."""
+    if not isinstance(scenario, (Scenario, RandomizedFamily)):
+        raise TypeError(f"scenario must be a Scenario, a RandomizedFamily or a preset name, "
+                        f"got {scenario!r}")
+    if reward not in REWARDS:
+        raise ValueError(f"unknown reward {reward!r}; allowed: {list(REWARDS)}")
+    family = scenario if isinstance(scenario, RandomizedFamily) else None
+    first = family.sample(np.random.default_rng(0)) if family else scenario
+    if reward == "marginal" and first.n_robots < 2:
+        raise ValueError("reward='marginal' needs at least 2 robots (it is H_t without the "
+                         "robot minus H_t)")
+    return (family, first, positive_float(reward_scale, "reward_scale"),
+            ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch))
+
+
+def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,
+               positions: np.ndarray | None = None) -> tuple[Scenario, np.ndarray]:
+    """The scenario and (N, 2) start positions of a new episode.
+
+    Draws in a fixed order — the family's world, then uniform starts unless ``positions`` or the
+    scenario's ``initial_positions`` give them — so every sim seeded alike starts alike.
+    """
+    sc = spec.sample(rng) if isinstance(spec, RandomizedFamily) else spec
+    if positions is not None:
+        return sc, np.array(positions, dtype=float)
+    if sc.initial_positions is None:
+        return sc, rng.uniform(0.0, sc.side, size=(sc.n_robots, 2))
+    return sc, np.array(sc.initial_positions, dtype=float)
+
+
+def coverage_summary(cost: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``H_t`` and ``sqrt(H_t / M)`` (0 where M = 0) over the last (robot) axis.
+
+    sqrt(H_t / M) is the RMS time for the first robot to reach an accident drawn from ψ.
+    """
+    time_cost = cost.sum(axis=-1)
+    m = mass.sum(axis=-1)
+    ratio = np.divide(time_cost, m, out=np.zeros_like(time_cost), where=m > 0)
+    return time_cost, np.sqrt(ratio)
+
+
+def reward_values(reward: str, scale: float, time_cost: float | np.ndarray, cost: np.ndarray,
+                  marginal: np.ndarray | None) -> np.ndarray:
+    """Per-robot rewards, shaped like ``cost``: (N,) for one team, (B, N) for B teams."""
+    if reward == "team":
+        return np.repeat(np.expand_dims(-time_cost / scale, -1), cost.shape[-1], axis=-1)
+    if reward == "marginal":
+        return marginal / scale
+    return -cost / scale
