@@ -7,6 +7,7 @@ statistics. The env classes only translate to and from their APIs (dicts, spaces
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -235,6 +236,9 @@ def coverage_summary(cost: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np
 
     sqrt(H_t / M) is the RMS time for the first robot to reach an accident drawn from ψ.
     """
+    if cost.ndim == 1:   # one team: scalar arithmetic is several times cheaper than ufuncs here
+        h, m = float(cost.sum()), float(mass.sum())
+        return h, math.sqrt(h / m) if m > 0 else 0.0
     time_cost = cost.sum(axis=-1)
     m = mass.sum(axis=-1)
     ratio = np.divide(time_cost, m, out=np.zeros_like(time_cost), where=m > 0)
@@ -245,7 +249,7 @@ def reward_values(reward: str, scale: float, time_cost: float | np.ndarray, cost
                   marginal: np.ndarray | None) -> np.ndarray:
     """Per-robot rewards, shaped like ``cost``: (N,) for one team, (B, N) for B teams."""
     if reward == "team":
-        return np.repeat(np.expand_dims(-time_cost / scale, -1), cost.shape[-1], axis=-1)
+        return np.zeros_like(cost) + (-np.asarray(time_cost) / scale)[..., None]
     if reward == "marginal":
         return marginal / scale
     return -cost / scale
