@@ -3,33 +3,22 @@
 Each time is the median of repeated runs; the plain numpy partition on the same grid is measured
 in the same run, and every result is also given as a ratio to it (these machines are shared).
 
-    python benchmarks/bench_env.py [--steps 3000] [--out results.md]
+    python benchmarks/bench_env.py [--seconds 0.5] [--out results.md]
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
-import statistics
-import time
 import tracemalloc
 
 import gymnasium
 import numpy as np
+from _timing import timed_steps
 
 import tocc_env
 from tocc_env import scenarios
 from tocc_env.partition import partition, partition_numpy
-
-
-def _median_seconds(fn, repeats: int, inner: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        samples.append((time.perf_counter() - t0) / inner)
-    return statistics.median(samples)
 
 
 def _peak_traced(fn) -> int:
@@ -42,7 +31,7 @@ def _peak_traced(fn) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=3000, help="env steps per timing sample")
+    ap.add_argument("--seconds", type=float, default=0.5, help="duration of each timing sample")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", help="also write the Markdown table to this file")
     args = ap.parse_args()
@@ -53,33 +42,32 @@ def main() -> None:
     dens = sc.risk.grid(3.0)
     speeds = sc.speeds_array
     partition(pos, speeds, dens, sc.side)      # compile outside the timing
-    kernel = _median_seconds(lambda: partition(pos, speeds, dens, sc.side), args.repeats, 2000)
-    numpy_ref = _median_seconds(lambda: partition_numpy(pos, speeds, dens, sc.side),
-                                args.repeats, 200)
-    density = _median_seconds(lambda: sc.risk.grid(3.0, out=dens), args.repeats, 2000)
+    def timed(fn) -> float:
+        return timed_steps(fn, args.seconds, args.repeats)[0]
+
+    kernel = timed(lambda: partition(pos, speeds, dens, sc.side))
+    numpy_ref = timed(lambda: partition_numpy(pos, speeds, dens, sc.side))
+    density = timed(lambda: sc.risk.grid(3.0, out=dens))
 
     penv = tocc_env.parallel_env(sc)
     penv.reset(seed=0)
     actions = {a: np.array([0.3, -0.2], np.float32) for a in penv.possible_agents}
 
-    def parallel_steps():
-        for _ in range(args.steps):
-            if not penv.agents:
-                penv.reset()
-            penv.step(actions)
+    def parallel_step():
+        if not penv.agents:
+            penv.reset()
+        penv.step(actions)
 
     genv = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)
     genv.reset(seed=0)
     team = np.tile(np.array([0.3, -0.2], np.float32), (sc.n_robots, 1))
 
-    def gym_steps():
-        for _ in range(args.steps):
-            _, _, _, trunc, _ = genv.step(team)
-            if trunc:
-                genv.reset()
+    def gym_step():
+        if genv.step(team)[3]:
+            genv.reset()
 
-    par = _median_seconds(parallel_steps, args.repeats, 1) / args.steps
-    gym = _median_seconds(gym_steps, args.repeats, 1) / args.steps
+    par = timed(parallel_step)
+    gym = timed(gym_step)
     penv.reset(seed=1)
     peak_step = _peak_traced(lambda: [penv.step(actions) for _ in range(100)])
     peak_numpy = _peak_traced(lambda: partition_numpy(pos, speeds, dens, sc.side))

@@ -31,7 +31,6 @@ import argparse
 import gc
 import json
 import platform
-import statistics
 import subprocess
 import sys
 import time
@@ -43,6 +42,7 @@ from pathlib import Path
 import gymnasium
 import numba
 import numpy as np
+from _timing import timed_steps
 
 import tocc_env
 from agents.sb3_adapter import RobotVecEnv
@@ -88,23 +88,6 @@ def _reset_peak() -> bool:
     return True
 
 
-def _timed_steps(step: Callable[[], None], seconds: float, repeats: int) -> tuple[float, float]:
-    """Median and best seconds per call over ``repeats`` runs of about ``seconds`` each, after a
-    warm-up (the best is the steadier figure where other jobs share the cores)."""
-    t0 = time.perf_counter()
-    step()
-    step()
-    per = max((time.perf_counter() - t0) / 2, 1e-7)
-    count = max(3, int(seconds / per))
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(count):
-            step()
-        samples.append((time.perf_counter() - t0) / count)
-    return statistics.median(samples), min(samples)
-
-
 def _memory(make: Callable[[], Callable[[], None]], steps: int = 50) -> tuple[float, float]:
     """(RSS growth, tracemalloc peak), MB, of building ``make()``'s env and ``steps`` steps."""
     gc.collect()
@@ -138,7 +121,7 @@ def _measure(kind: str, worlds: int, sc, *, numpy_seconds: float, seconds: float
              fresh: bool) -> Row:
     """Time ``kind``'s step at ``worlds`` worlds and take its memory."""
     gc.collect()
-    per_step, best = _timed_steps(MAKERS[kind](sc, worlds)(), seconds, repeats)
+    per_step, best = timed_steps(MAKERS[kind](sc, worlds)(), seconds, repeats)
     gc.collect()
     rss, traced = (_memory_in_child(kind, worlds, sc.frame_skip) if fresh
                    else _memory(MAKERS[kind](sc, worlds)))
@@ -316,7 +299,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     pos = rng.uniform(0, paper.side, (paper.n_robots, 2))
     dens = paper.risk.grid(3.0)
-    numpy_seconds = _timed_steps(
+    numpy_seconds = timed_steps(
         lambda: partition_numpy(pos, paper.speeds_array, dens, paper.side), seconds, repeats)[0]
 
     def measure(kind: str, worlds: int, sc) -> Row:
