@@ -69,27 +69,31 @@ def test_make_with_module_prefix_and_make_vec():
     venv.close()
 
 
-def _rollout(seed, steps=120, scenario="paper", **kw):
-    env = tocc_env.parallel_env(scenario, **kw)
+def _rollout(seed, scenario="paper", **kw):
+    """A whole episode (to truncation) under seeded random actions."""
+    env = tocc_env.parallel_env(scenario, horizon=2.0, **kw)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     trace = [np.stack([obs[a] for a in env.agents])]
     rewards = []
-    for _ in range(steps):
+    while env.agents:
         actions = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
         obs, rew, *_ = env.step(actions)
         trace.append(np.stack([obs[a] for a in env.possible_agents]))
         rewards.append([rew[a] for a in env.possible_agents])
+    assert len(rewards) == env.scenario.max_steps
     return np.stack(trace), np.array(rewards), env.positions
 
 
-@pytest.mark.parametrize("scenario", ["paper", scenarios.randomized(5)])
-def test_multi_step_determinism(scenario):
-    a_obs, a_rew, a_pos = _rollout(3, scenario=scenario, reward="marginal")
-    b_obs, b_rew, b_pos = _rollout(3, scenario=scenario, reward="marginal")
+@pytest.mark.parametrize("scenario", ["paper", scenarios.randomized(5),
+                                      scenarios.RandomizedFamily(n_robots=3)])
+@pytest.mark.parametrize("reward", ["team", "marginal"])
+def test_whole_episode_determinism(scenario, reward):
+    a_obs, a_rew, a_pos = _rollout(3, scenario=scenario, reward=reward)
+    b_obs, b_rew, b_pos = _rollout(3, scenario=scenario, reward=reward)
     assert a_obs.tobytes() == b_obs.tobytes() and a_rew.tobytes() == b_rew.tobytes()
     assert a_pos.tobytes() == b_pos.tobytes()
-    c_obs, _, _ = _rollout(4, scenario=scenario, reward="marginal")
+    c_obs, _, _ = _rollout(4, scenario=scenario, reward=reward)
     assert not np.array_equal(a_obs, c_obs)
 
 
