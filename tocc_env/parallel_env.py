@@ -207,7 +207,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
         return {a: obs[i] for i, a in enumerate(self.possible_agents)}
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        return {a: self.sim.robot_info(i) for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, self.sim.robot_infos()))
 
     def _action_array(self, actions: dict[str, Any]) -> np.ndarray:
         if not isinstance(actions, dict):

@@ -164,12 +164,23 @@ class CoverageSim:
                              self.stats.marginal)
 
     def robot_info(self, i: int) -> dict[str, Any]:
+        """Robot i's entry of the env's ``infos`` (see :meth:`robot_infos`)."""
+        return self.robot_infos()[i]
+
+    def robot_infos(self) -> list[dict[str, Any]]:
+        """Per robot: its cell's ``mass``, ``centroid``, ``cost``; the team's ``time_cost`` and
+        ``rms_response_time``; ``dispatched``, the ``accident`` it answers and the ``accidents``
+        reached during the last step. Built in one pass: it runs at every env step."""
         st = self.stats
-        return {"mass": float(st.mass[i]), "centroid": st.centroid[i].copy(),
-                "cost": float(st.cost[i]), "time_cost": self.time_cost,
-                "rms_response_time": self.rms_response_time, "dispatched": bool(self.dispatched[i]),
-                "accident": None if self.incidents is None else self.incidents.assignment(i),
-                "accidents": self.resolved}
+        mass, cost = st.mass.tolist(), st.cost.tolist()
+        centroids = st.centroid.copy()
+        dispatched = self.dispatched.tolist()
+        incidents = self.incidents
+        return [{"mass": mass[i], "centroid": centroids[i], "cost": cost[i],
+                 "time_cost": self.time_cost, "rms_response_time": self.rms_response_time,
+                 "dispatched": dispatched[i],
+                 "accident": None if incidents is None else incidents.assignment(i),
+                 "accidents": self.resolved} for i in range(self.n)]
 
     def frame(self, size: int = 512) -> np.ndarray:
         """An RGB picture of the current state (risk field, cells, robots, objects)."""
