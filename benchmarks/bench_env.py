@@ -12,11 +12,9 @@ import argparse
 import resource
 import tracemalloc
 
-import gymnasium
 import numpy as np
-from _timing import timed_steps
+from _harness import gym_env_step, parallel_env_step, timed_steps
 
-import tocc_env
 from tocc_env import scenarios
 from tocc_env.partition import partition, partition_numpy
 
@@ -49,27 +47,10 @@ def main() -> None:
     numpy_ref = timed(lambda: partition_numpy(pos, speeds, dens, sc.side))
     density = timed(lambda: sc.risk.grid(3.0, out=dens))
 
-    penv = tocc_env.parallel_env(sc)
-    penv.reset(seed=0)
-    actions = {a: np.array([0.3, -0.2], np.float32) for a in penv.possible_agents}
-
-    def parallel_step():
-        if not penv.agents:
-            penv.reset()
-        penv.step(actions)
-
-    genv = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)
-    genv.reset(seed=0)
-    team = np.tile(np.array([0.3, -0.2], np.float32), (sc.n_robots, 1))
-
-    def gym_step():
-        if genv.step(team)[3]:
-            genv.reset()
-
-    par = timed(parallel_step)
-    gym = timed(gym_step)
-    penv.reset(seed=1)
-    peak_step = _peak_traced(lambda: [penv.step(actions) for _ in range(100)])
+    par = timed(parallel_env_step(sc))
+    gym = timed(gym_env_step(sc))
+    step = parallel_env_step(sc)
+    peak_step = _peak_traced(lambda: [step() for _ in range(100)])
     peak_numpy = _peak_traced(lambda: partition_numpy(pos, speeds, dens, sc.side))
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 

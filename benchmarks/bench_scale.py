@@ -42,7 +42,7 @@ from pathlib import Path
 import gymnasium
 import numba
 import numpy as np
-from _timing import timed_steps
+from _harness import gym_env_step, parallel_env_step, timed_steps
 
 import tocc_env
 from agents.sb3_adapter import RobotVecEnv
@@ -131,30 +131,11 @@ def _measure(kind: str, worlds: int, sc, *, numpy_seconds: float, seconds: float
 
 
 def _parallel_env(sc, count: int):
-    def make():
-        env = tocc_env.parallel_env(sc)
-        env.reset(seed=0)
-        actions = {a: np.array([0.3, -0.2], np.float32) for a in env.possible_agents}
-
-        def step():
-            if not env.agents:
-                env.reset()
-            env.step(actions)
-        return step
-    return make
+    return lambda: parallel_env_step(sc)
 
 
 def _gym_env(sc, count: int):
-    def make():
-        env = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)
-        env.reset(seed=0)
-        team = np.tile(np.array([0.3, -0.2], np.float32), (sc.n_robots, 1))
-
-        def step():
-            if env.step(team)[3]:
-                env.reset()
-        return step
-    return make
+    return lambda: gym_env_step(sc)
 
 
 def _vector_env(sc, count: int):

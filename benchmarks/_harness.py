@@ -1,0 +1,55 @@
+"""What the benchmark scripts share: the timer, and one-step closures for the single envs."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+import gymnasium
+import numpy as np
+
+import tocc_env
+from tocc_env.scenario import Scenario
+
+
+def timed_steps(step: Callable[[], None], seconds: float, repeats: int) -> tuple[float, float]:
+    """Median and best seconds per call over ``repeats`` runs of about ``seconds`` each, after a
+    warm-up (the best is the steadier figure where other jobs share the cores)."""
+    t0 = time.perf_counter()
+    step()
+    step()
+    per = max((time.perf_counter() - t0) / 2, 1e-7)
+    count = max(3, int(seconds / per))
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(count):
+            step()
+        samples.append((time.perf_counter() - t0) / count)
+    return statistics.median(samples), min(samples)
+
+
+def parallel_env_step(sc: Scenario) -> Callable[[], None]:
+    """One ``ParallelEnv.step`` per call (fixed actions), resetting at the horizon."""
+    env = tocc_env.parallel_env(sc)
+    env.reset(seed=0)
+    actions = {a: np.array([0.3, -0.2], np.float32) for a in env.possible_agents}
+
+    def step() -> None:
+        if not env.agents:
+            env.reset()
+        env.step(actions)
+    return step
+
+
+def gym_env_step(sc: Scenario) -> Callable[[], None]:
+    """One step of ``gymnasium.make("tocc_env/Coverage-v0")`` per call, resetting at the horizon."""
+    env = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)
+    env.reset(seed=0)
+    team = np.tile(np.array([0.3, -0.2], np.float32), (sc.n_robots, 1))
+
+    def step() -> None:
+        if env.step(team)[3]:
+            env.reset()
+    return step
