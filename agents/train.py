@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,6 +29,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from agents.policies import CARD_FORMAT, SB3Policy, normalization_card, read_card
 from agents.sb3_adapter import RobotVecEnv
+from tocc_env._io import atomic_write
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import TOCCParallelEnv
 from tocc_env.policy import Policy
@@ -169,8 +169,8 @@ def _load_normalization(venv: VecNormalize, card: dict[str, Any]) -> None:
 
 
 def save_model(model: BaseAlgorithm, path: Path, card: dict[str, Any]) -> None:
-    """Write ``path`` (.zip) and its card (.json) atomically: temp files, then ``os.replace``, so a
-    crash mid-write leaves the previous pair intact."""
+    """Write ``path`` (.zip), then its card (.json), each atomically (temp file, then one rename),
+    so a crash mid-write never leaves a torn file."""
     venv = model.get_env()
     full = {"format": CARD_FORMAT, **card, "num_timesteps": int(model.num_timesteps),
             "normalization": normalization_card(venv)}
@@ -178,12 +178,10 @@ def save_model(model: BaseAlgorithm, path: Path, card: dict[str, Any]) -> None:
         r = venv.ret_rms
         full["return_normalization"] = {"mean": float(r.mean), "var": float(r.var),
                                         "count": float(r.count)}
-    tmp_zip = path.with_name(f".{path.stem}.tmp.zip")
-    tmp_json = path.with_name(f".{path.stem}.tmp.json")
-    model.save(tmp_zip)
-    tmp_json.write_text(json.dumps(full, indent=1))
-    os.replace(tmp_zip, path)
-    os.replace(tmp_json, path.with_suffix(".json"))
+    with atomic_write(path, "wb") as fh:
+        model.save(fh)
+    with atomic_write(path.with_suffix(".json")) as fh:
+        fh.write(json.dumps(full, indent=1))
 
 
 def live_policy(model: BaseAlgorithm, action_repeat: int, scenario: Scenario) -> SB3Policy:
