@@ -137,7 +137,6 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = spaces.Box(-np.inf, np.inf, (self.sim.state_size(),), np.float32)
         self._np_random, _ = seeding.np_random(None)
-        self._started = False
 
     # ---- PettingZoo API -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -153,11 +152,10 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
             self._np_random, _ = seeding.np_random(seed)
         obs = self.sim.reset(self._np_random, reset_positions(options, self.sim))
         self.agents = list(self.possible_agents)
-        self._started = True
         return self._obs_dict(obs), self._infos()
 
     def step(self, actions: dict[str, Any]):
-        if not self._started:
+        if self.sim.stats is None:
             raise RuntimeError("step() called before reset(): call env.reset() first")
         if not self.agents:
             raise RuntimeError("the episode is over (all agents truncated): call env.reset()")
@@ -175,7 +173,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
         return obs_d, rew_d, term_d, trunc_d, infos
 
     def state(self) -> np.ndarray:
-        if not self._started:
+        if self.sim.stats is None:
             raise RuntimeError("state() called before reset()")
         return self.sim.state()
 
@@ -187,7 +185,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     def add_accident(self, position: tuple[float, float] | np.ndarray) -> Accident:
         """Inject an accident at ``position`` (x, y) in Q now; the robot that gets there first
         starts flying at the next step. Raises ``ValueError`` for a point outside Q."""
-        if not self._started:
+        if self.sim.stats is None:
             raise RuntimeError("add_accident() called before reset(): call env.reset() first")
         return self.sim.add_accident(position)
 
@@ -212,7 +210,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     def _action_array(self, actions: dict[str, Any]) -> np.ndarray:
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
-        if len(actions) != len(self.agents) or actions.keys() != self._index.keys():
+        if actions.keys() != self._index.keys():
             check_keys(actions, self.agents, "agent")
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"missing actions for agents {missing}; every live agent must act")

@@ -163,10 +163,6 @@ class CoverageSim:
         return reward_values(self.reward, self.reward_scale, self.time_cost, self.stats.cost,
                              self.stats.marginal)
 
-    def robot_info(self, i: int) -> dict[str, Any]:
-        """Robot i's entry of the env's ``infos`` (see :meth:`robot_infos`)."""
-        return self.robot_infos()[i]
-
     def robot_infos(self) -> list[dict[str, Any]]:
         """Per robot: its cell's ``mass``, ``centroid``, ``cost``; the team's ``time_cost`` and
         ``rms_response_time``; ``dispatched``, the ``accident`` it answers and the ``accidents``

@@ -264,7 +264,7 @@ class BatchedCoverageSim:
     def world(self, b: int) -> CoverageSim:
         """World ``b`` as a :class:`~tocc_env.simulation.CoverageSim` in the same state.
 
-        A copy, for reading (``frame()``, ``state()``, ``robot_info(i)``, ``stats.labels``):
+        A copy, for reading (``frame()``, ``state()``, ``robot_infos()``, ``stats.labels``):
         changing it leaves the batch as it was. Before the world's first reset, a sim that was
         never reset either.
         """
