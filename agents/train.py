@@ -34,7 +34,7 @@ from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import TOCCParallelEnv
 from tocc_env.policy import Policy
 from tocc_env.rollout import run_episode
-from tocc_env.scenario import Scenario
+from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import paper
 
 EVAL_SEED0 = 2000
@@ -252,7 +252,7 @@ def pretrain_greedy(model: BaseAlgorithm, venv: VecNormalize, steps: int, *, see
 
 
 def _expert_actions(expert: Policy, obs: np.ndarray) -> np.ndarray:
-    agents = [f"robot_{i}" for i in range(len(obs))]
+    agents = agent_names(len(obs))
     act = expert({a: obs[i] for i, a in enumerate(agents)})
     return np.stack([np.asarray(act[a], dtype=float) for a in agents])
 

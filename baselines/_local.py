@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from tocc_env.observation import ObservationLayout
-from tocc_env.scenario import Scenario
+from tocc_env.scenario import Scenario, agent_names
 
 
 class LocalController:
@@ -42,7 +42,7 @@ class LocalController:
         self.saturate = bool(saturate)
         self.layout = ObservationLayout() if layout is None else layout
         self.control_period = scenario.step_period
-        self._agents = [f"robot_{i}" for i in range(scenario.n_robots)]
+        self._agents = agent_names(scenario.n_robots)
 
     def reset(self) -> None:
         """Start of an episode: stateless controllers have nothing to forget."""

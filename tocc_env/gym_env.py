@@ -10,7 +10,7 @@ from gymnasium import spaces
 
 from tocc_env._validation import as_action, check_actions
 from tocc_env.parallel_env import reset_positions, resolve_scenario
-from tocc_env.scenario import Scenario
+from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
 from tocc_env.shell import SimShell
 from tocc_env.simulation import CoverageSim
@@ -73,7 +73,7 @@ class CoverageEnv(SimShell, gym.Env):
         self._bound = 1.0 if self.sim.scenario.saturate else np.inf
         self.action_space = spaces.Box(-self._bound, self._bound, (n, 2), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (n, d), np.float32)
-        self._names = [f"robot_{i}" for i in range(n)]
+        self._names = agent_names(n)
         self._started = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

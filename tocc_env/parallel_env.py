@@ -12,7 +12,7 @@ from pettingzoo import ParallelEnv
 
 from tocc_env._validation import as_action, check_actions, check_keys, check_positions
 from tocc_env.incidents import Accident, summarize
-from tocc_env.scenario import Scenario
+from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
 from tocc_env.scenarios import get as get_preset
 from tocc_env.shell import SimShell
@@ -126,7 +126,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
                                risk_patch=risk_patch)
         self.layout = self.sim.layout
         n = self.sim.n
-        self.possible_agents = [f"robot_{i}" for i in range(n)]
+        self.possible_agents = agent_names(n)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         bound = 1.0 if self.sim.scenario.saturate else np.inf

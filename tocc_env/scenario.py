@@ -204,5 +204,10 @@ class Scenario:
         return out
 
 
+def agent_names(n: int) -> list[str]:
+    """The agents of an N-robot team, ``robot_0`` … ``robot_{N-1}`` (the envs' agent ids)."""
+    return [f"robot_{i}" for i in range(n)]
+
+
 def field_names() -> list[str]:
     return [f.name for f in fields(Scenario) if f.init]

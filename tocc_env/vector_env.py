@@ -31,7 +31,7 @@ from tocc_env.dynamics import commanded_velocity, move
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.partition import partition_batch
 from tocc_env.risk import grid_batch
-from tocc_env.scenario import Scenario
+from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
 from tocc_env.simulation import CoverageSim, configure, coverage_summary, draw_world, reward_values
 
@@ -451,7 +451,7 @@ class CoverageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (n, d), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._names = [f"robot_{i}" for i in range(n)]
+        self._names = agent_names(n)
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._ended = np.zeros(self.num_envs, dtype=bool)   # truncated, not yet reset
         self._started = False
