@@ -167,9 +167,10 @@ def test_serial_and_parallel_paths_are_bit_identical():
     for N, n in [(4, 100), (64, 150), (130, 260)]:
         rng = np.random.default_rng(N)
         pos, spd, dens, side, act = part._coerce(*random_case(rng, N, n), None, False)
+        coords = part._tile_coords(n, side / n)
         for flags in ((False, False), (True, True)):
-            a = part._core_serial(pos, spd, dens, side / n, act, *flags, True)
-            b = part._core_parallel(pos, spd, dens, side / n, act, *flags, True)
+            a = part._core_serial(pos, spd, dens, side / n, *coords, act, *flags, True)
+            b = part._core_parallel(pos, spd, dens, side / n, *coords, act, *flags, True)
             for x, y in zip(a, b):
                 assert np.array_equal(x, y), (N, n, flags)
     assert part._uses_parallel(512) == (numba.get_num_threads() > 1)

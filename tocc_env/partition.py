@@ -20,14 +20,17 @@ to the lowest robot index.
 How the kernel works: the grid is cut into 16×16-cell tiles. For each tile, only robots whose
 least time to the tile is at most the smallest worst-case time of any robot (the second smallest
 with ``marginal``) can own a cell there; with 64 robots or more they are first pruned per
-128×128-cell superblock. A tile's cells are labelled by vectorised robot-by-robot minimum loops,
-then summed along runs of same-owner cells, which also yields the cell edges between robots. A
-row of tiles is a chunk, with sums of its own; chunks are reduced in order, so the result does not
-depend on how many threads ran them. Memory is O(N² + G): labels, adjacency, per-chunk sums.
+128×128-cell superblock. A tile's cells are labelled by vectorised robot-by-robot minimum loops
+over its cells in flat order (their coordinates laid out once per grid), then summed per
+candidate by vectorised masked reductions (one unmasked pass when a single robot owns the tile);
+cell edges between robots come from comparing neighbouring labels. A row of tiles is a chunk,
+with sums of its own; chunks are reduced in order, so the result does not depend on how many
+threads ran them. Memory is O(N² + G): labels, adjacency, per-chunk sums.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numba
@@ -146,7 +149,7 @@ def _prepare(positions, speeds, active, n, h):
     return code, px, py, w, act[:nact], centres
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _select(src, px, py, w, x0, x1, y0, y1, two, out, lbuf):
     """Robots of ``src`` that may be fastest (``two``: or second fastest) somewhere in a rectangle.
 
@@ -193,7 +196,7 @@ def _superblock(s, nsb, act, px, py, w, centres, two, out, lbuf):
                    lbuf)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _label(cands, nc, px, py, w, cxt, cyt, cnt, best, second, lab, do_marg):
     """Fastest robot (and runner-up time) of each of a tile's ``cnt`` cells, in flat tile order."""
     # The first candidate seeds the minimum (not +inf), so even an overflowed inf time has an
@@ -248,16 +251,15 @@ def _link(adj, a, b):
 
 @njit(cache=True)
 def _scratch(N):
-    """Per-chunk work arrays, reused across its tiles."""
-    return (np.empty((4, _TILE * _TILE)), np.empty(_TILE * _TILE, dtype=np.int64),
-            np.empty((_TILE, _TILE + 1), dtype=np.int64),
-            np.empty((_TILE, _TILE), dtype=np.int64), np.empty(_TILE, dtype=np.int64),
-            np.empty(N, dtype=np.int64), np.empty(N))
+    """Per-chunk work arrays, reused across its tiles: best and second-best times and density
+    (flat tile order), owners, candidates, pruning bounds, per-candidate tile sums."""
+    return (np.empty((3, _TILE * _TILE)), np.empty(_TILE * _TILE, dtype=np.int64),
+            np.empty(N, dtype=np.int64), np.empty(N), np.empty((N, _NF)))
 
 
 @njit(cache=True)
-def _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels, adj,
-           acc, touched, tlist, fbuf, lab, run_at, run_of, nruns, cand, lbuf):
+def _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels, adj,
+           acc, touched, tlist, fbuf, lab, cand, lbuf, tsum):
     """Label and integrate one tile row of the grid into this chunk's own sums.
 
     Returns the number of robots touched (listed in ``tlist`` in first-touch order) and whether a
@@ -269,10 +271,9 @@ def _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg, d
     r0 = c * _TILE
     r1 = min(r0 + _TILE, n)
     th = r1 - r0
-    cxt = fbuf[0]
-    cyt = fbuf[1]
-    best = fbuf[2]
-    second = fbuf[3]
+    best = fbuf[0]
+    second = fbuf[1]
+    dt = fbuf[2]
     dflat = density.reshape(n * n)
     lflat = labels.reshape(n * n)
     nt = 0
@@ -286,109 +287,105 @@ def _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg, d
             src = sb_list[sb_ptr[s]:sb_ptr[s + 1]]
         nc = _select(src, px, py, w, centres[tx0], centres[tx1 - 1], centres[r0], centres[r1 - 1],
                      do_marg, cand, lbuf)
+        cxt = xt[tx0 // _TILE]
+        cyt = yt[c, 0 if tw == _TILE else 1]
         for r in range(th):
-            qy = centres[r0 + r]
             row = _U(r * tw)
+            cell = _U((r0 + r) * n + tx0)
             for k in range(_U(tw)):
-                cxt[row + k] = centres[_U(tx0) + k]
-                cyt[row + k] = qy
-        _label(cand, nc, px, py, w, cxt, cyt, th * tw, best, second, lab, do_marg)
+                dt[row + k] = dflat[cell + k]
+        cnt = th * tw
+        good = 0
+        for j in range(_U(cnt)):
+            good += 1 if dt[j] >= 0.0 and dt[j] <= _FMAX else 0
+        bad |= good != cnt
+        _label(cand, nc, px, py, w, cxt, cyt, cnt, best, second, lab, do_marg)
+        _tile_sums(cand, nc, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, tsum)
+        for k in range(nc):
+            i = cand[k]
+            if touched[i] == 0:
+                # First touch stores, as 0 + x == x: no zeroing of the chunk's sums needed.
+                touched[i] = 1
+                tlist[nt] = i
+                nt += 1
+                for f in range(_NF):
+                    acc[i, f] = tsum[k, f]
+            else:
+                for f in range(_NF):
+                    acc[i, f] += tsum[k, f]
         for r in range(th):
-            iy = r0 + r
-            qy = centres[iy]
             row = _U(r * tw)
-            cell = _U(iy * n + tx0)
-            prev = lflat[cell - _U(1)] if tx0 > 0 else -1
-            nr = 0
-            k = 0
-            while k < tw:
-                # One run of same-owner cells, summed in registers; y is constant along the row.
-                i = lab[row + _U(k)]
-                if prev >= 0 and prev != i:
-                    _link(adj, prev, i)
-                run_at[r, nr] = k
-                run_of[r, nr] = i
-                nr += 1
-                m = 0.0
-                sx = 0.0
-                cs = 0.0
-                while k < tw:
-                    uk = _U(k)
-                    if lab[row + uk] != i:
-                        break
-                    psi = dflat[cell + uk]
-                    if not (psi >= 0.0 and psi <= _FMAX):
-                        bad = True
-                    m += psi
-                    sx += psi * cxt[row + uk]
-                    cs += psi * best[row + uk]
-                    lflat[cell + uk] = i
-                    k += 1
-                if touched[i] == 0:
-                    # First touch stores, as 0 + x == x: no zeroing of the chunk's sums needed.
-                    touched[i] = 1
-                    tlist[nt] = i
-                    nt += 1
-                    acc[i, 0] = m
-                    acc[i, 1] = sx
-                    acc[i, 2] = m * qy
-                    acc[i, 3] = cs
-                    acc[i, 4] = 0.0
-                    acc[i, 5] = 0.0
-                else:
-                    acc[i, 0] += m
-                    acc[i, 1] += sx
-                    acc[i, 2] += m * qy
-                    acc[i, 3] += cs
-                prev = i
-            run_at[r, nr] = tw
-            nruns[r] = nr
-            if r > 0:
-                _link_runs(run_at, run_of, nruns, r, adj)
-        if do_marg or do_mt:
-            _optional_sums(dflat, n, r0, tx0, th, tw, best, second, run_at, run_of, nruns,
-                           do_marg, do_mt, acc)
+            cell = _U((r0 + r) * n + tx0)
+            if tx0 > 0 and lflat[cell - _U(1)] != lab[row]:
+                _link(adj, lflat[cell - _U(1)], lab[row])
+            for k in range(_U(tw)):
+                lflat[cell + k] = lab[row + k]
+        if nc > 1:
+            _link_inside(lab, th, tw, adj)
     return nt, bad
 
 
 @njit(cache=True)
-def _optional_sums(dflat, n, r0, tx0, th, tw, best, second, run_at, run_of, nruns, do_marg, do_mt,
-                   acc):
-    """Marginal and mean-time sums of a tile, over the runs the main pass recorded."""
+def _link_inside(lab, th, tw, adj):
+    """Link the owners of cells that share an edge inside a tile (flat tile order, row width tw)."""
     for r in range(th):
         row = _U(r * tw)
-        cell = _U((r0 + r) * n + tx0)
-        for q in range(nruns[r]):
-            mg = 0.0
-            mt = 0.0
-            for k in range(_U(run_at[r, q]), _U(run_at[r, q + 1])):
-                psi = dflat[cell + k]
-                b = best[row + k]
-                if do_marg:
-                    mg += psi * (second[row + k] - b)
-                if do_mt:
-                    mt += psi * np.sqrt(b)
-            i = run_of[r, q]
-            acc[i, 4] += mg
-            acc[i, 5] += mt
+        for k in range(_U(1), _U(tw)):
+            a = lab[row + k - _U(1)]
+            b = lab[row + k]
+            if a != b:
+                _link(adj, a, b)
+        if r > 0:
+            for k in range(_U(tw)):
+                a = lab[row - _U(tw) + k]
+                b = lab[row + k]
+                if a != b:
+                    _link(adj, a, b)
 
 
-@njit(cache=True, inline="always")
-def _link_runs(run_at, run_of, nruns, r, adj):
-    """Link the owners that face each other across rows r-1 and r, from both rows' runs."""
-    ia = 0
-    ib = 0
-    while ia < nruns[r - 1]:
-        a = run_of[r - 1, ia]
-        b = run_of[r, ib]
-        if a != b:
-            _link(adj, a, b)
-        ea = run_at[r - 1, ia + 1]
-        eb = run_at[r, ib + 1]
-        if ea <= eb:
-            ia += 1
-        if eb <= ea:
-            ib += 1
+# Reassociation lets LLVM vectorise these sums (several partial sums per field). Nothing here
+# decides a label, so it changes integrals in the last bits only, the same bits on every call.
+@njit(cache=True, fastmath={"reassoc"})
+def _tile_sums(cand, nc, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, tsum):
+    """Per candidate k of a tile: Σψ, Σψx, Σψy, Σψt², Σψ(t₂² − t²), Σψt over the cells it owns."""
+    cnt = _U(cnt)
+    for k in range(nc):
+        i = cand[k]
+        m = 0.0
+        sx = 0.0
+        sy = 0.0
+        cs = 0.0
+        mg = 0.0
+        mt = 0.0
+        if nc == 1:
+            # A sole candidate owns the whole tile: no owner test.
+            for j in range(cnt):
+                psi = dt[j]
+                m += psi
+                sx += psi * cxt[j]
+                sy += psi * cyt[j]
+                cs += psi * best[j]
+        else:
+            # Products are masked, not ψ: another robot's time may be inf (0·inf is NaN).
+            for j in range(cnt):
+                own = lab[j] == i
+                psi = dt[j]
+                m += psi if own else 0.0
+                sx += psi * cxt[j] if own else 0.0
+                sy += psi * cyt[j] if own else 0.0
+                cs += psi * best[j] if own else 0.0
+        if do_marg:
+            for j in range(cnt):
+                mg += dt[j] * (second[j] - best[j]) if lab[j] == i else 0.0
+        if do_mt:
+            for j in range(cnt):
+                mt += dt[j] * np.sqrt(best[j]) if lab[j] == i else 0.0
+        tsum[k, 0] = m
+        tsum[k, 1] = sx
+        tsum[k, 2] = sy
+        tsum[k, 3] = cs
+        tsum[k, 4] = mg
+        tsum[k, 5] = mt
 
 
 @njit(cache=True)
@@ -491,33 +488,33 @@ def _setup(positions, speeds, density, h, active, do_marg):
 
 
 @njit(cache=True)
-def _core_serial(positions, speeds, density, h, active, do_marg, do_mt, want_pairs):
+def _core_serial(positions, speeds, density, h, xt, yt, active, do_marg, do_mt, want_pairs):
     (code, px, py, w, act, centres, nsb, sb_ptr, sb_list, labels, adj, acc, touched, tlist, nts,
      bads) = _setup(positions, speeds, density, h, active, do_marg)
     if code != _OK:
         return _failed(code, positions.shape[0], density.shape[0])
-    fbuf, lab, run_at, run_of, nruns, cand, lbuf = _scratch(positions.shape[0])
+    fbuf, lab, cand, lbuf, tsum = _scratch(positions.shape[0])
     for c in range(nts.shape[0]):
-        nts[c], bads[c] = _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb,
+        nts[c], bads[c] = _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb,
                                  do_marg, do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf,
-                                 lab, run_at, run_of, nruns, cand, lbuf)
+                                 lab, cand, lbuf, tsum)
     return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
 @njit(cache=True)
-def _own_chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels,
+def _own_chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels,
                adj, acc, touched, tlist, nts, bads):
     """:func:`_chunk` with scratch of its own, for one parallel task."""
-    fbuf, lab, run_at, run_of, nruns, cand, lbuf = _scratch(px.shape[0])
-    nts[c], bads[c] = _chunk(c, px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg,
-                             do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf, lab, run_at,
-                             run_of, nruns, cand, lbuf)
+    fbuf, lab, cand, lbuf, tsum = _scratch(px.shape[0])
+    nts[c], bads[c] = _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg,
+                             do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf, lab, cand,
+                             lbuf, tsum)
 
 
 # The parallel drivers keep their prange bodies to one call, with the index cast: numba types a
 # prange index as int64 in one pass and uint64 in another, and would compile the callee twice.
 @njit(cache=True, parallel=True)
-def _core_parallel(positions, speeds, density, h, active, do_marg, do_mt, want_pairs):
+def _core_parallel(positions, speeds, density, h, xt, yt, active, do_marg, do_mt, want_pairs):
     (code, px, py, w, act, centres, nsb, sb_ptr, sb_list, labels, adj, acc, touched, tlist, nts,
      bads) = _setup(positions, speeds, density, h, active, do_marg)
     if code != _OK:
@@ -525,20 +522,20 @@ def _core_parallel(positions, speeds, density, h, active, do_marg, do_mt, want_p
     # Chunks write disjoint label rows and only ever set adjacency entries to True, so the
     # threads' interleaving cannot change any output.
     for c in prange(nts.shape[0]):
-        _own_chunk(np.int64(c), px, py, w, act, centres, density, sb_ptr, sb_list, nsb, do_marg,
+        _own_chunk(np.int64(c), px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg,
                    do_mt, labels, adj, acc, touched, tlist, nts, bads)
     return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
 @njit(cache=True, parallel=True)
-def _batch_parallel(positions, speeds, densities, h, active, do_marg, off, codes, mass, centroid,
-                    cost, adjacency, marginal):
+def _batch_parallel(positions, speeds, densities, h, xt, yt, active, do_marg, off, codes, mass,
+                    centroid, cost, adjacency, marginal):
     # ``off`` (False) is passed in rather than written here: a literal argument would make numba
     # compile _core_serial and everything under it a second time, specialised on the constant.
     for b in prange(codes.shape[0]):
         e = np.int64(b)
-        code, sums, cen, adj, _, _ = _core_serial(positions[e], speeds[e], densities[e], h,
-                                                  active[e], do_marg, off, off)
+        code, sums, cen, adj, _, _ = _core_serial(positions[e], speeds[e], densities[e], h, xt,
+                                                  yt, active[e], do_marg, off, off)
         codes[e] = code
         mass[e] = sums[0]
         cost[e] = sums[1]
@@ -595,6 +592,27 @@ def _coerce(positions, speeds, density, side, active, batch: bool):
     return pos, spd, dens, s / n, act
 
 
+@functools.lru_cache(maxsize=8)
+def _tile_coords(n: int, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cell-centre x and y of every tile in the kernel's flat tile order, built once per grid.
+
+    ``xt[tc]``: x of the cells of a tile in tile column ``tc``, rows of that column's width;
+    ``yt[tr, v]``: y of the cells of a tile in tile row ``tr``, rows of width ``_TILE`` (v = 0)
+    or of the last column's width (v = 1). Tiles at the bottom use the first rows only.
+    """
+    centres = (np.arange(n, dtype=np.float64) + 0.5) * h   # as the reference computes them
+    nt = (n + _TILE - 1) // _TILE
+    last = n - (nt - 1) * _TILE
+    xt = np.zeros((nt, _TILE * _TILE))
+    yt = np.zeros((nt, 2, _TILE * _TILE))
+    for t in range(nt):
+        span = centres[t * _TILE:(t + 1) * _TILE]   # x of tile column t, y of tile row t
+        xt[t, :_TILE * span.size] = np.tile(span, _TILE)
+        for v, width in enumerate((_TILE, last)):
+            yt[t, v, :span.size * width] = np.repeat(span, width)
+    return xt, yt
+
+
 def _message(code: int, index: str = "", density: str = "density") -> str:
     return _MESSAGES[code].format(positions=f"positions{index}", speeds=f"speeds{index}",
                                   density=f"{density}{index}", active=f"active{index}")
@@ -628,9 +646,10 @@ def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, si
     layer must not be entered from two Python threads at once.
     """
     pos, spd, dens, h, act = _coerce(positions, speeds, density, side, active, False)
-    core = _core_parallel if _uses_parallel(dens.shape[0]) else _core_serial
-    code, sums, cen, adj, labels, pairs = core(pos, spd, dens, h, act, bool(marginal),
-                                               bool(mean_time), True)
+    n = dens.shape[0]
+    core = _core_parallel if _uses_parallel(n) else _core_serial
+    code, sums, cen, adj, labels, pairs = core(pos, spd, dens, h, *_tile_coords(n, h), act,
+                                               bool(marginal), bool(mean_time), True)
     if code:
         raise ValueError(_message(code))
     return CellStats(sums[0], cen, sums[1], pairs, adj, labels, sums[2] if marginal else None,
@@ -652,8 +671,8 @@ def partition_batch(positions: np.ndarray, speeds: np.ndarray, densities: np.nda
     cost = np.empty((B, N))
     adj = np.empty((B, N, N), dtype=np.bool_)
     marg = np.empty((B, N))
-    _batch_parallel(pos, spd, dens, h, act, bool(marginal), False, codes, mass, cen, cost, adj,
-                    marg)
+    _batch_parallel(pos, spd, dens, h, *_tile_coords(dens.shape[-1], h), act, bool(marginal),
+                    False, codes, mass, cen, cost, adj, marg)
     bad = np.flatnonzero(codes)
     if bad.size:
         b = int(bad[0])

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from tocc_env._validation import positive_float
-from tocc_env.dynamics import commanded_velocity, integrate
+from tocc_env.dynamics import advance
 from tocc_env.incidents import Accident, IncidentManager
 from tocc_env.observation import ObservationLayout
 from tocc_env.partition import CellStats, partition
@@ -94,9 +94,10 @@ class CoverageSim:
         """Advance one env step under ``actions`` (N, 2), fractions of each robot's top speed."""
         sc = self.scenario
         period = sc.step_period
-        self.velocity = commanded_velocity(actions, self._speeds, sc.saturate)
+        self.velocity, moved = advance(actions, self._speeds, sc.saturate, self.positions, period,
+                                       sc.disturbance_displacement(self.time, period), sc.side)
         if self.incidents is None:
-            self.positions = integrate(self.positions, self.velocity, sc, self.time, period)
+            self.positions = moved
         else:
             self.positions, self.velocity, self.resolved = self.incidents.advance(
                 self.positions, self.velocity, self.time, period)
@@ -256,6 +257,8 @@ def reward_values(reward: str, scale: float, time_cost: float | np.ndarray, cost
                   marginal: np.ndarray | None) -> np.ndarray:
     """Per-robot rewards, shaped like ``cost``: (N,) for one team, (B, N) for B teams."""
     if reward == "team":
+        if cost.ndim == 1:   # one team: np.full is several times cheaper than broadcasting
+            return np.full(cost.shape, -float(time_cost) / scale)
         return np.zeros_like(cost) + (-np.asarray(time_cost) / scale)[..., None]
     if reward == "marginal":
         return marginal / scale

@@ -27,7 +27,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from tocc_env._validation import as_action, check_actions, check_positions, positive_int
-from tocc_env.dynamics import commanded_velocity, move
+from tocc_env.dynamics import advance
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.partition import partition_batch
 from tocc_env.risk import grid_batch
@@ -178,9 +178,9 @@ class BatchedCoverageSim:
         if np.shape(actions) != self.positions.shape:
             raise ValueError(f"actions must have shape {self.positions.shape} (worlds, robots, "
                              f"2), got {np.shape(actions)}")
-        self.velocity = commanded_velocity(actions, self.speeds, self.saturate)
-        move(self.positions, self.velocity, self.period, self._drift(), self.side,
-             out=self.positions)
+        self.velocity, self.positions = advance(actions, self.speeds, self.saturate,
+                                                self.positions, self.period, self._drift(),
+                                                self.side)
         self.steps += 1
         # Whole steps times the period, as CoverageSim: t stays exact over long episodes.
         self.time = self.steps * self.period
