@@ -70,9 +70,9 @@ class RobotVecEnv(VecEnv):
 
     ## Simulation
     All B copies run in one :class:`~tocc_env.vector_env.BatchedCoverageSim` (one partition call
-    and one compiled observation pass per step for every copy), or, for scenarios with accidents
-    or ``risk_patch`` > 0, which it does not run, a
-    :class:`~tocc_env.vector_env.CoverageSimLoop` of per-copy sims: ``self.sim`` either way.
+    and one compiled observation pass per step for every copy), or, for scenarios with
+    accidents, which it does not run, a :class:`~tocc_env.vector_env.CoverageSimLoop` of
+    per-copy sims: ``self.sim`` either way.
     ``get_attr`` and ``env_method`` reach a copy through ``self.sim.world(b)``: a read-only
     snapshot on the batched path (``set_attr`` is refused there), the live sim on the loop path.
 

@@ -3,6 +3,9 @@
 For every robot count N and grid n² it times ``partition`` (the fused numba kernel) and
 ``partition_numpy`` (N×G broadcasting) in the same run, as the median of repeated calls after a
 warm-up, and gives their ratio (these machines are shared: compare ratios, not absolute times).
+The kernel is also timed with ``precision="float32"`` labelling, in calls alternating with the
+float64 ones (so both see the same load), with its speed-up and the fraction of cells whose
+label differs from float64's.
 The numpy reference is skipped ('n/a') where its temporaries would pass 4 GB. Memory: the peak
 resident-set growth during one call, each measured in a fresh process (a warm heap would hide it;
 numba's allocations are invisible to tracemalloc), and for numpy also its traced peak.
@@ -45,6 +48,23 @@ def _scene(N: int, n: int, seed: int = 0):
     for mx, my, s in rng.uniform((10, 10, 4), (90, 90, 12), (4, 3)):
         dens += np.outer(np.exp(-(c - my) ** 2 / (2 * s * s)), np.exp(-(c - mx) ** 2 / (2 * s * s)))
     return pos, speeds, dens
+
+
+def _timed_pair(fa, fb, budget: float, max_repeats: int,
+                min_repeats: int = 3) -> tuple[float, float, float, float]:
+    """Median and best of ``fa`` and of ``fb``, called alternately after a warm-up of each."""
+    t0 = time.perf_counter()
+    fa()
+    fb()
+    first = time.perf_counter() - t0
+    repeats = int(min(max_repeats, max(min_repeats, budget / max(first, 1e-9))))
+    sa, sb = [], []
+    for _ in range(repeats):
+        for fn, samples in ((fa, sa), (fb, sb)):
+            t0 = time.perf_counter()
+            fn()
+            samples.append(time.perf_counter() - t0)
+    return statistics.median(sa), min(sa), statistics.median(sb), min(sb)
 
 
 def _timed(fn, budget: float, max_repeats: int, min_repeats: int = 3,
@@ -133,10 +153,10 @@ def _rss_in_fresh_process(N: int, n: int, which: str) -> float | None:
 
 def _rss_child(which: str, N: int, n: int) -> None:
     fn = partition if which == "kernel" else partition_numpy
-    # Load the compiled code of both kernel paths first: it is not the call's own memory.
-    warm = part._coerce(*_scene(4, 32), SIDE, None, False)
-    part._core_serial(*warm, False, False, True)
-    part._core_parallel(*warm, False, False, True)
+    # Load the compiled code of both kernel paths first (one core below the parallel threshold,
+    # both from it): it is not the call's own memory.
+    for size in (32, 512):
+        partition(*_scene(4, size), SIDE)
     pos, speeds, dens = _scene(N, n)
     print(_peak_rss_growth(lambda: fn(pos, speeds, dens, SIDE)))
 
@@ -144,8 +164,11 @@ def _rss_child(which: str, N: int, n: int) -> None:
 def run_case(N: int, n: int, budget: float, max_repeats: int, min_repeats: int) -> dict:
     pos, speeds, dens = _scene(N, n)
     call = lambda: partition(pos, speeds, dens, SIDE)
+    call32 = lambda: partition(pos, speeds, dens, SIDE, precision="float32")
     row = {"N": N, "n": n, "path": "2 cores" if part._uses_parallel(n) else "1 core"}
-    row["kernel"], row["kernel_best"] = _timed(call, budget, max_repeats)
+    row["kernel"], row["kernel_best"], row["f32"], row["f32_best"] = _timed_pair(
+        call, call32, budget, max_repeats)
+    row["f32_diff"] = float(np.mean(call().labels != call32().labels))
     row["kernel_rss"] = _rss_in_fresh_process(N, n, "kernel")
     if not _numpy_fits(N, n):
         row["numpy"] = row["numpy_rss"] = row["numpy_traced"] = None
@@ -158,16 +181,23 @@ def run_case(N: int, n: int, budget: float, max_repeats: int, min_repeats: int) 
     return row
 
 
+def _fraction(x: float) -> str:
+    return "0" if x == 0 else f"{x:.1e}"
+
+
 def table(rows: list[dict]) -> str:
     lines = [
-        ("| N | grid | kernel ms | (best) | numpy ms | × numpy | kernel peak RSS MB "
-         "| numpy peak RSS MB | numpy traced MB | kernel path |"),
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        ("| N | grid | kernel ms | (best) | float32 ms | (best) | × float64 | float32 labels "
+         "differing | numpy ms | × numpy | kernel peak RSS MB | numpy peak RSS MB "
+         "| numpy traced MB | kernel path |"),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         ratio = "n/a" if r["numpy"] is None else f"{r['numpy'] / r['kernel']:.0f}×"
         lines.append(
             f"| {r['N']} | {r['n']}² | {_ms(r['kernel'])} | {_ms(r['kernel_best'])} "
+            f"| {_ms(r['f32'])} | {_ms(r['f32_best'])} | {r['kernel'] / r['f32']:.2f}× "
+            f"| {_fraction(r['f32_diff'])} "
             f"| {_ms(r['numpy'])} | {ratio} "
             f"| {_mb(r['kernel_rss'])} | {_mb(r['numpy_rss'])} | {_mb(r['numpy_traced'])} "
             f"| {r['path']} |")
@@ -186,6 +216,8 @@ def plot(rows: list[dict], path: Path) -> None:
         color = f"C{k}"
         ax.loglog([r["N"] for r in sub], [r["kernel"] * 1e3 for r in sub], "o-", color=color,
                   label=f"kernel {n}²")
+        ax.loglog([r["N"] for r in sub], [r["f32"] * 1e3 for r in sub], "^:", color=color,
+                  label=f"kernel float32 {n}²")
         ref = [r for r in sub if r["numpy"] is not None]
         if ref:
             ax.loglog([r["N"] for r in ref], [r["numpy"] * 1e3 for r in ref], "s--", color=color,
@@ -220,16 +252,22 @@ def main() -> None:
     t0 = time.perf_counter()
     partition(*_scene(4, 32), SIDE)  # compile (or load the cache) outside any timing
     compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    partition(*_scene(4, 32), SIDE, precision="float32")
+    compile32_s = time.perf_counter() - t0
     rows = []
     for N, n in cases:
         rows.append(run_case(N, n, budget, args.max_repeats, 2 if args.quick else 3))
         print(f"  N={N:5d} n={n:5d}: kernel {_ms(rows[-1]['kernel'])} ms, "
-              f"numpy {_ms(rows[-1]['numpy'])} ms", file=sys.stderr, flush=True)
+              f"float32 {_ms(rows[-1]['f32'])} ms, numpy {_ms(rows[-1]['numpy'])} ms",
+              file=sys.stderr, flush=True)
 
     header = (f"Partition kernel benchmark: numba {numba.__version__}, numpy {np.__version__}, "
               f"{numba.get_num_threads()} numba threads on {os.cpu_count()} CPUs; "
-              f"first call (compile or cache load) {compile_s:.1f} s; "
-              f"median of repeats after a warm-up, '(best)' the fastest; ratios of medians.")
+              f"first call (compile or cache load) {compile_s:.1f} s, "
+              f"first float32 call {compile32_s:.1f} s; "
+              f"median of repeats after a warm-up, '(best)' the fastest; ratios of medians; "
+              f"float32 timed alternately with float64.")
     text = f"{header}\n\n{table(rows)}\n"
     print(text)
     if args.out:

@@ -163,21 +163,26 @@ def test_robots_far_outside_and_clustered():
     check(pos, spd, rng.uniform(0, 1, (70, 70)), 100.0)
 
 
-def test_serial_and_parallel_paths_are_bit_identical():
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_serial_and_parallel_paths_are_bit_identical(dtype):
     for N, n in [(4, 100), (64, 150), (130, 260)]:
         rng = np.random.default_rng(N)
         pos, spd, dens, side, act = part._coerce(*random_case(rng, N, n), None, False)
-        coords = part._tile_coords(n, side / n)
+        coords = part._tile_coords(n, side / n, dtype)
         for flags in ((False, False), (True, True)):
-            a = part._core_serial(pos, spd, dens, side / n, *coords, act, *flags, True)
-            b = part._core_parallel(pos, spd, dens, side / n, *coords, act, *flags, True)
+            la = np.empty((n, n), dtype=np.int32)
+            lb = np.empty((n, n), dtype=np.int32)
+            a = part._core_serial(pos, spd, dens, side / n, *coords, act, *flags, True, la)
+            b = part._core_parallel(pos, spd, dens, side / n, *coords, act, *flags, True, lb)
+            assert la.tobytes() == lb.tobytes(), (N, n, flags)
             for x, y in zip(a, b):
-                assert np.array_equal(x, y), (N, n, flags)
+                assert np.asarray(x).tobytes() == np.asarray(y).tobytes(), (N, n, flags)
     assert part._uses_parallel(512) == (numba.get_num_threads() > 1)
     assert not part._uses_parallel(400)
 
 
-def test_batch_equals_a_loop_of_partition():
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_batch_equals_a_loop_of_partition(precision):
     rng = np.random.default_rng(7)
     B, N, n = 5, 6, 40
     pos = rng.uniform(0, 100, (B, N, 2))
@@ -186,15 +191,35 @@ def test_batch_equals_a_loop_of_partition():
     active = rng.uniform(0, 1, (B, N)) < 0.7
     active[:, 0] = True
     for act in (None, active):
-        out = partition_batch(pos, spd, dens, 100.0, active=act, marginal=True)
-        assert out.mass.shape == (B, N) and out.adjacency.shape == (B, N, N)
-        for b in range(B):
-            ref = partition(pos[b], spd[b], dens[b], 100.0, marginal=True,
-                            active=None if act is None else act[b])
-            for name in ("mass", "centroid", "cost", "adjacency", "marginal"):
-                np.testing.assert_array_equal(getattr(out, name)[b], getattr(ref, name))
-        np.testing.assert_allclose(out.time_cost, out.cost.sum(1))
+        for want_labels in (False, True):
+            out = partition_batch(pos, spd, dens, 100.0, active=act, marginal=True,
+                                  precision=precision, labels=want_labels)
+            assert out.mass.shape == (B, N) and out.adjacency.shape == (B, N, N)
+            assert (out.labels is None) == (not want_labels)
+            for b in range(B):
+                ref = partition(pos[b], spd[b], dens[b], 100.0, marginal=True,
+                                active=None if act is None else act[b], precision=precision)
+                for name in ("mass", "centroid", "cost", "adjacency", "marginal"):
+                    assert getattr(out, name)[b].tobytes() == getattr(ref, name).tobytes(), name
+                if want_labels:
+                    assert out.labels[b].tobytes() == ref.labels.tobytes()
+            np.testing.assert_allclose(out.time_cost, out.cost.sum(1))
     assert partition_batch(pos, spd, dens, 100.0).marginal is None
+
+
+def test_batch_labels_match_partition_on_pruned_and_parallel_sized_grids():
+    # 70 robots prune per superblock; 512² is a grid partition() runs on both cores.
+    rng = np.random.default_rng(11)
+    for B, N, n in [(3, 70, 150), (2, 5, 512)]:
+        pos = rng.uniform(-5, 105, (B, N, 2))
+        spd = rng.uniform(5, 15, (B, N))
+        dens = rng.uniform(0, 1, (B, n, n))
+        out = partition_batch(pos, spd, dens, 100.0, labels=True)
+        assert out.labels.dtype == np.int32 and out.labels.shape == (B, n, n)
+        assert out.labels.flags.c_contiguous
+        for b in range(B):
+            ref = partition(pos[b], spd[b], dens[b], 100.0)
+            assert out.labels[b].tobytes() == ref.labels.tobytes()
 
 
 # ---- properties ---------------------------------------------------------------------------------
@@ -282,7 +307,187 @@ def test_accepts_lists_float32_and_non_contiguous_input():
     frozen = dens.copy()
     frozen.setflags(write=False)
     np.testing.assert_array_equal(ref.cost, partition(pos, spd32, frozen, side).cost)
-    assert len(part._core_serial.signatures) == 1  # no extra specialisation compiled
+    # No extra specialisation compiled (float32 labelling, argument 5, is one of its own).
+    f64 = [sig for sig in part._core_serial.signatures if sig[5].dtype == numba.float64]
+    assert len(f64) == 1
+
+
+# ---- float32 labelling --------------------------------------------------------------------------
+U = 2.0**-24   # float32 unit roundoff
+TOL = 2.0**-20  # partition's documented label tolerance, in units of (t_best + side / v)
+
+
+def exact_times(pos, spd, n, side, active):
+    """(N, G) float64 squared times of every robot to every cell, as the reference computes them
+    (inf for inactive robots)."""
+    c = (np.arange(n, dtype=np.float64) + 0.5) * (side / n)
+    qx = np.tile(c, n)
+    qy = np.repeat(c, n)
+    px = pos[:, 0][:, None]
+    py = pos[:, 1][:, None]
+    t2 = ((qx - px) * (qx - px) + (qy - py) * (qy - py)) * (1.0 / (spd * spd))[:, None]
+    if active is not None:
+        t2[~active] = np.inf
+    return t2, qx, qy
+
+
+def adjacency_of(labels, N):
+    a = np.concatenate([labels[:, :-1].ravel(), labels[:-1, :].ravel()])
+    b = np.concatenate([labels[:, 1:].ravel(), labels[1:, :].ravel()])
+    adj = np.zeros((N, N), dtype=bool)
+    adj[a[a != b], b[a != b]] = True
+    return adj | adj.T
+
+
+def sq_err(t, s):
+    """The documented bound on a float32 squared time's error: 2⁻²¹·(t² + s·t) + 2⁻⁴⁴·s²."""
+    return 8 * U * (t * t + s * t) + 16 * U * U * s * s
+
+
+def check32(pos, spd, dens, side, active=None):
+    """float32 against the exact (float64) partition: labels within the documented tolerance,
+    integrals within their documented bounds. Returns the number of cells whose label differs."""
+    pos, spd, dens = (np.asarray(x, dtype=np.float64) for x in (pos, spd, dens))
+    a = partition(pos, spd, dens, side, active=active, marginal=True, mean_time=True,
+                  precision="float32")
+    ref = partition_numpy(pos, spd, dens, side, active=active, marginal=True, mean_time=True)
+    N, n = len(spd), dens.shape[0]
+    t2, qx, qy = exact_times(pos, spd, n, side, active)
+    t = np.sqrt(t2)
+    cells = np.arange(n * n)
+    lab, best = a.labels.ravel(), ref.labels.ravel()
+    assert active is None or active[lab].all()
+    # Labels: where float32 differs, the label's exact time is within the tolerance of the best.
+    t_lab, t_best = t[lab, cells], t[best, cells]
+    slack = TOL * (t_best + side / np.minimum(spd[lab], spd[best]))
+    assert (t_lab - t_best <= slack).all(), np.max((t_lab - t_best) / slack)
+    flips = int((lab != best).sum())
+    # Integrals: float64 sums over the float32 labels.
+    dA = (side / n) ** 2
+    psi = dens.ravel()
+    s_lab = side / spd[lab]
+    mass = np.bincount(lab, weights=psi, minlength=N) * dA
+    np.testing.assert_allclose(a.mass, mass, rtol=1e-12, atol=0)
+    cen = pos.copy()
+    has = mass > 0
+    cen[has, 0] = np.bincount(lab, weights=psi * qx, minlength=N)[has] * dA / mass[has]
+    cen[has, 1] = np.bincount(lab, weights=psi * qy, minlength=N)[has] * dA / mass[has]
+    np.testing.assert_allclose(a.centroid, cen, rtol=1e-12, atol=1e-12 * side)
+    t2_lab = t2[lab, cells]
+    cost = np.bincount(lab, weights=psi * t2_lab, minlength=N) * dA
+    bound = np.bincount(lab, weights=psi * sq_err(t_lab, s_lab), minlength=N) * dA
+    assert (np.abs(a.cost - cost) <= bound + 1e-12 * cost).all()
+    mt = np.bincount(lab, weights=psi * t_lab, minlength=N) * dA
+    bound = np.bincount(lab, weights=psi * 8 * U * (t_lab + 2 * s_lab), minlength=N) * dA
+    assert (np.abs(a.mean_time - mt) <= bound + 1e-12 * mt).all()
+    act = np.ones(N, bool) if active is None else active
+    s_max = side / spd[act].min()
+    if act.sum() > 1:
+        # The runner-up: min over the other robots; float32 may pick another within tolerance.
+        others = t2.copy()
+        others[lab, cells] = np.inf
+        t_2 = np.sqrt(others.min(axis=0))
+        t_2 = t_2 + TOL * (t_2 + s_max)
+        marg = np.bincount(lab, weights=psi * (others.min(axis=0) - t2_lab), minlength=N) * dA
+        err = sq_err(t_2, s_max) + sq_err(t_lab, s_lab)
+        bound = np.bincount(lab, weights=psi * err, minlength=N) * dA
+        assert (np.abs(a.marginal - marg) <= bound + 1e-12 * (marg + cost)).all()
+    # The total time cost, against float64's own, whichever cells flipped.
+    H, T, M = ref.time_cost, ref.mean_time.sum(), ref.total_mass
+    assert abs(a.time_cost - H) <= TOL * (H + s_max * T + U * s_max**2 * M) + 1e-12 * H
+    np.testing.assert_array_equal(a.adjacency, adjacency_of(a.labels, N))
+    np.testing.assert_array_equal(a.neighbors, np.argwhere(np.triu(a.adjacency)))
+    return flips
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cases())
+def test_float32_labels_within_tolerance_of_exact(case):
+    pos, speeds, dens, side, active = case
+    check32(pos, speeds, dens, side, active=active)
+
+
+@pytest.mark.parametrize("side", [1e-3, 1.0, 100.0, 1e5])
+def test_float32_exact_ties_symmetric_about_cell_centres(side):
+    # Equal speeds, robots a whole number of cells either side of cell centres: many cells are
+    # exact float64 ties, which float32 rounding may resolve either way within the tolerance.
+    n = 40
+    h = side / n
+    rng = np.random.default_rng(12)
+    k = rng.integers(0, n, (12, 2))
+    d = rng.integers(1, 6, (12, 1)) * np.array([[1, 0]]) * rng.choice([-1, 1], (12, 1))
+    pos = np.concatenate([(k + 0.5 + d) * h, (k + 0.5 - d) * h])
+    for v in (1.0, 7.0):
+        check32(pos, np.full(len(pos), v), rng.uniform(0, 1, (n, n)), side)
+
+
+def test_float32_coincident_robots_tie_to_the_lower_index():
+    rng = np.random.default_rng(13)
+    pos = np.array([[30.0, 40.0], [30.0, 40.0], [70.3, 60.1], [70.3, 60.1], [10.0, 90.0]])
+    spd = np.array([10.0, 10.0, 9.0, 9.0, 12.0])
+    dens = rng.uniform(0, 1, (50, 50))
+    check32(pos, spd, dens, 100.0)
+    # Coincident robots round to the same float32 values: exact ties, to the lower index.
+    st_ = partition(pos, spd, dens, 100.0, marginal=True, precision="float32")
+    assert st_.mass[1] == 0.0 and st_.mass[3] == 0.0
+    assert st_.marginal[0] == 0.0 and st_.marginal[2] == 0.0
+
+
+def test_float32_near_ties_flip_only_within_tolerance():
+    # Pairs of robots from 1e-8 to 1e-4 of the side apart, around float32's resolution of their
+    # coordinates, speeds 1e-7 apart: labels do flip between the two, so the tolerance check is
+    # not vacuous.
+    rng = np.random.default_rng(14)
+    base = rng.uniform(0, 100, (24, 2))
+    sep = 100.0 * 10.0 ** rng.uniform(-8, -4, (24, 1))
+    pos = np.concatenate([base, base + sep * rng.normal(0, 1, base.shape)])
+    spd = np.concatenate([np.full(24, 10.0), 10.0 * (1 + rng.normal(0, 1e-7, 24))])
+    flips = check32(pos, spd, rng.uniform(0, 1, (96, 96)), 100.0)
+    assert flips > 0
+
+
+def test_float32_robots_far_outside_at_cell_centres_and_extreme_speeds():
+    rng = np.random.default_rng(15)
+    n = 64
+    c = (np.arange(n) + 0.5) * (100.0 / n)
+    far = np.array([[1e4, -1e4], [-3e5, 50.0], [1e6, 1e6 + 1.0], [50.0, 2e3]])
+    centres = np.stack([c[rng.integers(0, n, 6)], c[rng.integers(0, n, 6)]], axis=1)
+    pos = np.concatenate([far, centres])
+    spd = np.concatenate([[1e3, 5e4, 1e5, 2.0], rng.uniform(1e-3, 1e3, 6)])
+    check32(pos, spd, rng.uniform(0, 1, (n, n)), 100.0)
+    # Only far robots: the best times are large, the tolerance relative.
+    check32(far, np.array([1.0, 1.0, 3.0, 1e-2]), rng.uniform(0, 1, (n, n)), 100.0)
+
+
+@pytest.mark.parametrize("N, n, spread", [(300, 128, 0.0), (300, 128, 2.0), (100, 200, 0.0),
+                                          (12, 512, 0.0)])
+def test_float32_pruned_and_parallel_paths(N, n, spread):
+    # 300 on 128²: tile pruning; 100 on 200²: superblocks; 12 on 512²: both cores. A spread of 2
+    # clusters the robots around the centre (many near-equal times).
+    rng = np.random.default_rng(N + n)
+    pos, spd, dens, side = random_case(rng, N, n, lo=-5.0, hi=105.0)
+    if spread:
+        pos = rng.normal(50.0, spread, (N, 2))
+    active = rng.uniform(0, 1, N) < 0.9
+    active[0] = True
+    check32(pos, spd, dens, side)
+    check32(pos, spd, dens, side, active=active)
+
+
+def test_float32_default_is_float64_and_matches_it_here():
+    rng = np.random.default_rng(16)
+    pos, spd, dens, side = random_case(rng, 20, 80)
+    a = partition(pos, spd, dens, side, marginal=True, mean_time=True)
+    b = partition(pos, spd, dens, side, marginal=True, mean_time=True, precision="float64")
+    c = partition(pos, spd, dens, side, marginal=True, mean_time=True, precision="float32")
+    for name in FIELDS + ("labels", "neighbors", "adjacency"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    # A generic scene: no label flips, and integrals to about 1e-5 relative (side/v terms).
+    np.testing.assert_array_equal(a.labels, c.labels)
+    for name in ("mass", "centroid"):
+        np.testing.assert_allclose(getattr(c, name), getattr(a, name), rtol=1e-12)
+    for name in ("cost", "mean_time", "marginal"):
+        np.testing.assert_allclose(getattr(c, name), getattr(a, name), rtol=1e-5)
 
 
 # ---- input checks -------------------------------------------------------------------------------
@@ -355,3 +560,35 @@ def test_batch_errors_name_the_env():
         partition_batch(pos, spd[:, 0], dens, 100.0)
     with pytest.raises(ValueError, match="densities"):
         partition_batch(pos, spd, dens[:1], 100.0)
+
+
+@pytest.mark.parametrize("bad", ["float16", "FLOAT32", "double", None, 32, np.float32])
+def test_bad_precision_raises(bad):
+    with pytest.raises(ValueError, match="precision must be 'float64' or 'float32'"):
+        partition(*GOOD, precision=bad)
+    batch = [np.stack([x, x]) for x in GOOD[:3]]
+    with pytest.raises(ValueError, match="precision"):
+        partition_batch(*batch, 100.0, precision=bad)
+
+
+@pytest.mark.parametrize("speed", [1e-25, 1e-20, 1e19, 1e30])
+def test_float32_speeds_whose_inverse_square_is_not_a_normal_float32_raise(speed):
+    spd = np.array([8.0, speed])
+    partition(GOOD[0], spd, GOOD[2], 100.0)  # float64 takes them
+    with pytest.raises(ValueError, match="speeds.*float32"):
+        partition(GOOD[0], spd, GOOD[2], 100.0, precision="float32")
+    pos = np.stack([GOOD[0], GOOD[0]])
+    dens = np.stack([GOOD[2], GOOD[2]])
+    with pytest.raises(ValueError, match=r"speeds\[1\].*float32"):
+        partition_batch(pos, np.stack([GOOD[1], spd]), dens, 100.0, precision="float32")
+
+
+def test_float32_speed_range_edges_are_accepted():
+    for speed in (5.5e-20, 9.2e18):
+        st_ = partition(GOOD[0], np.array([8.0, speed]), GOOD[2], 100.0, precision="float32")
+        assert np.isfinite(st_.mass).all()
+    # Past ~1e154 float64 itself rounds 1/v² to 0 (time 0 everywhere); float32 agrees exactly.
+    spd = np.array([8.0, 1e200])
+    a = partition(GOOD[0], spd, GOOD[2], 100.0)
+    b = partition(GOOD[0], spd, GOOD[2], 100.0, precision="float32")
+    np.testing.assert_array_equal(a.labels, b.labels)

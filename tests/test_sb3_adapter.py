@@ -19,10 +19,10 @@ SHORT = {"frame_skip": 10, "horizon": 1.0, "resolution": 40}   # 10 steps per ep
 
 
 def _scenarios():
-    # Batched, and on per-copy sims where the batch cannot run (the risk patch, accidents).
+    # Batched, and on per-copy sims where the batch cannot run (accidents).
     return [pytest.param(paper(**SHORT), {}, BatchedCoverageSim, id="paper"),
             pytest.param(RandomizedFamily(3, SHORT), {}, BatchedCoverageSim, id="family"),
-            pytest.param(paper(**SHORT), {"risk_patch": 3}, CoverageSimLoop,
+            pytest.param(paper(**SHORT), {"risk_patch": 3}, BatchedCoverageSim,
                          id="paper-risk-patch"),
             pytest.param(paper(accident_rate=2.0, **SHORT), {}, CoverageSimLoop,
                          id="paper-accidents")]

@@ -38,13 +38,14 @@ def _assert_same_state(got: BatchedCoverageSim, want: CoverageSimLoop) -> None:
     paper(speeds=[8.0, 10.0, 12.0, 9.0, 7.0, 11.0, 6.5, 13.0, 9.5, 10.5], **SHORT),
     RandomizedFamily(3, SHORT),
 ], ids=["paper", "paper-10-robots", "family"])
-@pytest.mark.parametrize("reward", ["team", "marginal", "cell"])
-def test_batch_matches_the_loop_through_resets(scenario, reward, monkeypatch):
+@pytest.mark.parametrize("reward, patch", [("team", 0), ("marginal", 0), ("cell", 0),
+                                           ("team", 5)])
+def test_batch_matches_the_loop_through_resets(scenario, reward, patch, monkeypatch):
     # Chunks of 3 worlds: a batch of 7 also crosses partition_batch calls.
     monkeypatch.setattr(vector_env, "_CHUNK_BYTES", 3 * 8 * 40 * 40)
     count = 7
-    got = BatchedCoverageSim(scenario, count, reward=reward)
-    want = CoverageSimLoop(scenario, count, reward=reward)
+    got = BatchedCoverageSim(scenario, count, reward=reward, risk_patch=patch)
+    want = CoverageSimLoop(scenario, count, reward=reward, risk_patch=patch)
     assert got._chunk == 3
     got_rngs, want_rngs = _rngs(3, count), _rngs(3, count)
     got.reset(got_rngs)
@@ -102,14 +103,13 @@ def test_family_draws_a_world_per_env_and_per_episode():
 def test_batch_refuses_what_only_the_loop_runs():
     with pytest.raises(ValueError, match="accident_rate > 0.*CoverageSimLoop"):
         BatchedCoverageSim(paper(accident_rate=0.1, **SHORT), 2)
-    with pytest.raises(ValueError, match="risk_patch > 0.*cell labels"):
-        BatchedCoverageSim(paper(**SHORT), 2, risk_patch=3)
     assert isinstance(coverage_worlds(paper(accident_rate=0.1, **SHORT), 2), CoverageSimLoop)
-    assert isinstance(coverage_worlds(paper(**SHORT), 2, risk_patch=3), CoverageSimLoop)
+    assert isinstance(coverage_worlds(paper(**SHORT), 2, risk_patch=3), BatchedCoverageSim)
     assert isinstance(coverage_worlds(RandomizedFamily(3, SHORT), 2), BatchedCoverageSim)
+    assert isinstance(coverage_worlds(paper(**SHORT), 1), CoverageSimLoop)
     with pytest.raises(TypeError, match="scenario must be"):
         coverage_worlds("paper", 2)
-    with pytest.raises(ValueError, match="build_batch\\(\\) has no risk patch"):
+    with pytest.raises(ValueError, match="build_batch\\(\\) with risk_patch > 0 needs patches="):
         ObservationLayout(patch=3).build_batch(
             positions=np.zeros((1, 2, 2)), speeds=np.ones((1, 2)), side=1.0, horizon=1.0,
             time=np.zeros(1), centroids=np.zeros((1, 2, 2)), prev_centroids=np.zeros((1, 2, 2)),

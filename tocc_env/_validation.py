@@ -79,13 +79,17 @@ def check_actions(actions: np.ndarray, names: list[str], bound: float) -> np.nda
     ``actions`` is (N, 2) for one team, or (B, N, 2) for B teams, whose culprits are then named
     ``"env b robot_i"``; ``names`` are the N robots' names.
     """
-    if np.abs(actions).max() <= bound * (1.0 + 1e-6):   # NaN fails this comparison too
+    limit = bound * (1.0 + 1e-6)
+    if actions.size <= 64:   # one team: Python floats beat two numpy reductions here
+        if all(-limit <= v <= limit for v in actions.ravel().tolist()):   # NaN fails too
+            return actions
+    elif np.abs(actions).max() <= limit:
         return actions
     bad = ~np.isfinite(actions).all(axis=-1)
     if bad.any():
         raise ValueError(f"action for {_culprits(bad, names)} contains NaN or inf: "
                          f"{actions[bad].tolist()}")
-    out = np.abs(actions).max(axis=-1) > bound * (1.0 + 1e-6)
+    out = np.abs(actions).max(axis=-1) > limit
     if out.any():
         raise ValueError(f"action for {_culprits(out, names)} = {actions[out].tolist()} is outside "
                          f"the action space [-{bound}, {bound}]² (fractions of each robot's top "

@@ -120,43 +120,54 @@ class ObservationLayout:
         _fill(obs, positions, speeds, side, time / horizon, centroids, prev_centroids, period,
               mass, cost, adjacency, dispatched, self.n_neighbors)
         if self.patch:
-            obs[:, self.slices["risk_patch"]] = self._patches(positions, side, density, labels)
+            obs[:, self.slices["risk_patch"]] = self.patches(positions, side, density, labels)
         return obs
 
     def build_batch(self, *, positions: np.ndarray, speeds: np.ndarray, side: float,
                     horizon: float, time: np.ndarray, centroids: np.ndarray,
                     prev_centroids: np.ndarray, period: float, mass: np.ndarray, cost: np.ndarray,
-                    adjacency: np.ndarray, dispatched: np.ndarray, out: np.ndarray | None = None
+                    adjacency: np.ndarray, dispatched: np.ndarray,
+                    patches: np.ndarray | None = None, out: np.ndarray | None = None
                     ) -> np.ndarray:
         """:meth:`build` for B teams at once (every array gains a leading B axis, ``time`` is
         (B,)): the (B, N, size) block, bit-identical to B calls of :meth:`build`.
 
-        Without the risk patch only: the patch needs each team's cell labels.
+        With the risk patch, ``patches`` (B, N, P²) are the teams' :meth:`patches`, cut out
+        where each team's ψ and labels were at hand.
         """
-        if self.patch:
-            raise ValueError("build_batch() has no risk patch (risk_patch must be 0): the patch "
-                             "needs each team's cell labels; build each team with build()")
+        if self.patch and patches is None:
+            raise ValueError("build_batch() with risk_patch > 0 needs patches= (B, N, P²), from "
+                             "ObservationLayout.patches() on each team's density and labels")
         b, n = speeds.shape
         obs = np.empty((b, n, self.size), dtype=np.float32) if out is None else out
         _fill_batch(obs, positions, speeds, side, time / horizon, centroids, prev_centroids,
                     period, mass, cost, adjacency, dispatched, self.n_neighbors)
+        if self.patch:
+            obs[..., self.slices["risk_patch"]] = patches
         return obs
 
-    def _patches(self, positions: np.ndarray, side: float, density: np.ndarray,
-                 labels: np.ndarray) -> np.ndarray:
-        res = density.shape[0]
+    def patches(self, positions: np.ndarray, side: float, density: np.ndarray,
+                labels: np.ndarray) -> np.ndarray:
+        """The ``risk_patch`` entries: (…, N, P²) float32 from positions (…, N, 2), ψ and cell
+        labels (…, n, n); a leading world axis B is allowed on all three."""
+        res = density.shape[-1]
         p = self.patch
+        lead, n = positions.shape[:-2], positions.shape[-2]
         offsets = np.arange(p) - (p - 1) / 2.0
-        cells = np.floor(positions / side * res).astype(int).clip(0, res - 1)   # (N, 2) as (ix, iy)
-        ix = np.rint(cells[:, 0, None] + offsets[None, :]).astype(int)          # (N, P)
-        iy = np.rint(cells[:, 1, None] + offsets[None, :]).astype(int)
-        inside = ((ix >= 0) & (ix < res))[:, None, :] & ((iy >= 0) & (iy < res))[:, :, None]
-        cix, ciy = ix.clip(0, res - 1), iy.clip(0, res - 1)
-        values = density[ciy[:, :, None], cix[:, None, :]]                   # (N, P, P) [row=y]
-        own = labels[ciy[:, :, None], cix[:, None, :]] == np.arange(len(positions))[:, None, None]
-        top = density.max()
-        values = np.where(inside & own, values / top if top > 0 else 0.0, 0.0)
-        return values.reshape(len(positions), p * p)
+        cells = np.floor(positions / side * res).astype(int).clip(0, res - 1)   # (…, N, 2) (ix, iy)
+        ix = np.rint(cells[..., 0, None] + offsets).astype(int)                # (…, N, P)
+        iy = np.rint(cells[..., 1, None] + offsets).astype(int)
+        inside = (((ix >= 0) & (ix < res))[..., None, :]
+                  & ((iy >= 0) & (iy < res))[..., :, None])                    # (…, N, P, P)
+        flat = (iy.clip(0, res - 1)[..., :, None] * res
+                + ix.clip(0, res - 1)[..., None, :]).reshape(lead + (n * p * p,))
+        def window(grid: np.ndarray) -> np.ndarray:   # [row = y, column = x] around each robot
+            return np.take_along_axis(grid.reshape(lead + (res * res,)), flat, axis=-1
+                                      ).reshape(lead + (n, p, p))
+        own = window(labels) == np.arange(n)[:, None, None]
+        top = density.max(axis=(-2, -1))[..., None, None, None]
+        values = np.divide(window(density), top, out=np.zeros(lead + (n, p, p)), where=top > 0)
+        return np.where(inside & own, values, 0.0).reshape(lead + (n, p * p)).astype(np.float32)
 
     def unpack(self, obs: np.ndarray, *, side: float, speeds: np.ndarray, horizon: float
                ) -> dict[str, np.ndarray]:

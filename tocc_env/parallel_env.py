@@ -162,9 +162,9 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
         obs, rewards, truncated = self.sim.step(self._action_array(actions))
         agents = self.agents
         obs_d = self._obs_dict(obs)
-        rew_d = {a: float(rewards[i]) for i, a in enumerate(agents)}
-        term_d = {a: False for a in agents}
-        trunc_d = {a: truncated for a in agents}
+        rew_d = dict(zip(agents, rewards.tolist()))
+        term_d = dict.fromkeys(agents, False)
+        trunc_d = dict.fromkeys(agents, truncated)
         infos = self._infos()
         if truncated:
             self.agents = []
@@ -202,7 +202,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
                              f"{self.possible_agents[0]} … {self.possible_agents[-1]}") from None
 
     def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, obs))
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         return dict(zip(self.possible_agents, self.sim.robot_infos()))

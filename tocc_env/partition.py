@@ -17,6 +17,13 @@ Squared times are computed in all of them as ``((qx-px)*(qx-px) + (qy-py)*(qy-py
 ``w = 1/v²``, in that order, so the kernel's labels are bit-identical to the reference's; ties go
 to the lowest robot index.
 
+Precision: the kernel can label in float32 (``precision="float32"``: robot and cell coordinates,
+``1/v²``, the time buffers and comparisons), so its labelling loops run twice as many cells per
+vector instruction; pruning bounds and every sum stay float64. A float32 label may then differ
+from float64's, but only at a cell where the two robots' exact times are within
+``2⁻²⁰·(t_best + side/v_min)`` of each other (``v_min`` the slower of the two; derivation and the
+integrals' bounds in :func:`partition`). float64 is the default, bit-identical to the reference.
+
 How the kernel works: the grid is cut into 16×16-cell tiles. For each tile, only robots whose
 least time to the tile is at most the smallest worst-case time of any robot (the second smallest
 with ``marginal``) can own a cell there; with 64 robots or more they are first pruned per
@@ -36,6 +43,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from numba import njit, prange
+from numba.extending import overload
 
 __all__ = ["BatchCellStats", "CellStats", "partition", "partition_batch", "partition_numpy"]
 
@@ -49,13 +57,19 @@ _PARALLEL_CELLS = 250_000
 _SLACK = 1.0 + 1e-12  # widens pruning bounds past rounding, so pruning never changes a label
 _FMAX = np.finfo(np.float64).max
 _U = np.uint64
+_ULP32 = 2.0**-24  # float32 unit roundoff: bound on the relative error of rounding to float32
+# Labelling precisions: the dtype of the robot and cell coordinates, 1/v² and the time buffers.
+_PRECISIONS = {"float64": np.float64, "float32": np.float32}
 _NF = 6  # accumulated fields: mass, Σψx, Σψy, cost, marginal, mean time
 
 # Error codes the kernels return (raising inside numba would lose the messages' detail).
 _OK, _BAD_POSITIONS, _BAD_SPEEDS, _BAD_DENSITY, _NO_ACTIVE = 0, 1, 2, 3, 4
+_BAD_SPEEDS_LOW_PRECISION = 5
 _MESSAGES = {
     _BAD_POSITIONS: "{positions} must be finite (no NaN or inf)",
     _BAD_SPEEDS: "{speeds} must be positive and finite, and large enough that 1/speed**2 is finite",
+    _BAD_SPEEDS_LOW_PRECISION: ("{speeds} must lie between about 5.4e-20 and 9.2e18 with "
+                                "precision='float32' (1/speed**2 must be a normal float32)"),
     _BAD_DENSITY: "{density} must be finite and non-negative",
     _NO_ACTIVE: "{active} must mark at least one robot as active",
 }
@@ -99,13 +113,15 @@ class CellStats:
 
 @dataclass(frozen=True, slots=True)
 class BatchCellStats:
-    """:class:`CellStats` for B envs at once (leading axis B); no labels and no pair lists."""
+    """:class:`CellStats` for B envs at once (leading axis B); no pair lists, and labels
+    (B, n, n) int32 only if requested (else None)."""
 
     mass: np.ndarray
     centroid: np.ndarray
     cost: np.ndarray
     adjacency: np.ndarray
     marginal: np.ndarray | None = None
+    labels: np.ndarray | None = None
 
     @property
     def time_cost(self) -> np.ndarray:
@@ -115,12 +131,17 @@ class BatchCellStats:
 
 # ---- numba kernel ------------------------------------------------------------------------------
 @njit(cache=True)
-def _prepare(positions, speeds, active, n, h):
-    """Check the robots, and derive what every chunk reads: 1/v², active indices, cell centres."""
+def _prepare(positions, speeds, active, n, h, lco):
+    """Check the robots, and derive what every chunk reads: 1/v², active indices, cell centres.
+
+    ``rob`` holds x, y and 1/v² again in the labelling precision (the dtype of ``lco``); pruning
+    and the outputs read the float64 ``px``, ``py``, ``w``.
+    """
     N = positions.shape[0]
     px = np.empty(N)
     py = np.empty(N)
     w = np.empty(N)
+    rob = np.empty((3, N), dtype=lco.dtype)
     act = np.empty(N, dtype=np.int64)
     code = _OK
     nact = 0
@@ -138,6 +159,14 @@ def _prepare(positions, speeds, active, n, h):
         px[i] = x
         py[i] = y
         w[i] = wi
+        rob[0, i] = x
+        rob[1, i] = y
+        rob[2, i] = wi
+        # The float32 tolerance assumes 1/v² is rounded with full relative precision (a normal
+        # float32, not 0, subnormal or inf); in float64 the round trip is exact and this never
+        # fails.
+        if code == _OK and not abs(np.float64(rob[2, i]) - wi) <= wi * _ULP32:
+            code = _BAD_SPEEDS_LOW_PRECISION
         if active.shape[0] == 0 or active[i]:
             act[nact] = i
             nact += 1
@@ -146,7 +175,7 @@ def _prepare(positions, speeds, active, n, h):
     centres = np.empty(n)
     for k in range(n):
         centres[k] = (k + 0.5) * h
-    return code, px, py, w, act[:nact], centres
+    return code, px, py, w, rob, act[:nact], centres
 
 
 @njit(cache=True, inline="always")
@@ -197,15 +226,18 @@ def _superblock(s, nsb, act, px, py, w, centres, two, out, lbuf):
 
 
 @njit(cache=True, inline="always")
-def _label(cands, nc, px, py, w, cxt, cyt, cnt, best, second, lab, do_marg):
-    """Fastest robot (and runner-up time) of each of a tile's ``cnt`` cells, in flat tile order."""
+def _label(cands, nc, rob, cxt, cyt, cnt, best, second, lab, do_marg):
+    """Fastest robot (and runner-up time) of each of a tile's ``cnt`` cells, in flat tile order.
+
+    All arithmetic and comparisons here are in the dtype of ``rob``, ``cxt`` and ``best``.
+    """
     # The first candidate seeds the minimum (not +inf), so even an overflowed inf time has an
     # owner, as with argmin.
     cnt = _U(cnt)
     i = cands[0]
-    p = px[i]
-    q = py[i]
-    wi = w[i]
+    p = rob[0, i]
+    q = rob[1, i]
+    wi = rob[2, i]
     for j in range(cnt):
         dx = cxt[j] - p
         dy = cyt[j] - q
@@ -217,9 +249,9 @@ def _label(cands, nc, px, py, w, cxt, cyt, cnt, best, second, lab, do_marg):
     # Branch-free selects, so LLVM vectorises the robot-vs-tile loops.
     for k in range(1, nc):
         i = cands[k]
-        p = px[i]
-        q = py[i]
-        wi = w[i]
+        p = rob[0, i]
+        q = rob[1, i]
+        wi = rob[2, i]
         if do_marg:
             for j in range(cnt):
                 dx = cxt[j] - p
@@ -250,29 +282,55 @@ def _link(adj, a, b):
 
 
 @njit(cache=True)
-def _scratch(N):
-    """Per-chunk work arrays, reused across its tiles: best and second-best times and density
-    (flat tile order), owners, candidates, pruning bounds, per-candidate tile sums."""
-    return (np.empty((3, _TILE * _TILE)), np.empty(_TILE * _TILE, dtype=np.int64),
-            np.empty(N, dtype=np.int64), np.empty(N), np.empty((N, _NF)))
+def _scratch(N, lco):
+    """Per-chunk work arrays, reused across its tiles (flat tile order): best and second-best
+    times in the labelling dtype (that of ``lco``), the same widened to float64, and density;
+    owners (int32, so that float32 labelling vectorises as wide as its times), candidates,
+    pruning bounds, per-candidate tile sums."""
+    return (np.empty((2, _TILE * _TILE), dtype=lco.dtype), np.empty((3, _TILE * _TILE)),
+            np.empty(_TILE * _TILE, dtype=np.int32), np.empty(N, dtype=np.int64), np.empty(N),
+            np.empty((N, _NF)))
+
+
+def _widened(t, buf, cnt):
+    """``t[:cnt]`` as float64: ``t`` itself if it is float64, else converted into ``buf``."""
+    raise NotImplementedError("only callable from numba-compiled code")
+
+
+# Resolved per dtype when numba compiles the caller, so the float64 kernel pays nothing.
+@overload(_widened, inline="always")
+def _widened_impl(t, buf, cnt):
+    if t.dtype == numba.types.float64:
+        return lambda t, buf, cnt: t
+
+    def widen(t, buf, cnt):
+        for j in range(_U(cnt)):
+            buf[j] = t[j]
+        return buf
+
+    return widen
 
 
 @njit(cache=True)
-def _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels, adj,
-           acc, touched, tlist, fbuf, lab, cand, lbuf, tsum):
+def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, nsb, do_marg,
+           do_mt, labels, adj, acc, touched, tlist, tbuf, fbuf, lab, cand, lbuf, tsum):
     """Label and integrate one tile row of the grid into this chunk's own sums.
 
-    Returns the number of robots touched (listed in ``tlist`` in first-touch order) and whether a
-    density value was negative or not finite. Hot loops take no slices (a slice is a view with
-    atomic reference counting) and index with unsigned integers (a signed index costs numba's
+    Cells are labelled in the dtype of ``rob``, ``lco`` and ``tbuf``, and summed in float64 (with
+    the coordinates ``co``, the same array as ``lco`` when labelling in float64). Returns the
+    number of robots touched (listed in ``tlist`` in first-touch order) and whether a density
+    value was negative or not finite. Hot loops take no slices (a slice is a view with atomic
+    reference counting) and index with unsigned integers (a signed index costs numba's
     negative-index wraparound test on every access).
     """
     n = density.shape[0]
     r0 = c * _TILE
     r1 = min(r0 + _TILE, n)
     th = r1 - r0
-    best = fbuf[0]
-    second = fbuf[1]
+    best = tbuf[0]
+    second = tbuf[1]
+    best64 = fbuf[0]
+    second64 = fbuf[1]
     dt = fbuf[2]
     dflat = density.reshape(n * n)
     lflat = labels.reshape(n * n)
@@ -287,8 +345,9 @@ def _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do
             src = sb_list[sb_ptr[s]:sb_ptr[s + 1]]
         nc = _select(src, px, py, w, centres[tx0], centres[tx1 - 1], centres[r0], centres[r1 - 1],
                      do_marg, cand, lbuf)
-        cxt = xt[tx0 // _TILE]
-        cyt = yt[c, 0 if tw == _TILE else 1]
+        v = 1 if tw == _TILE else 2
+        cxt = co[tx0 // _TILE, 0]
+        cyt = co[c, v]
         for r in range(th):
             row = _U(r * tw)
             cell = _U((r0 + r) * n + tx0)
@@ -299,8 +358,11 @@ def _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do
         for j in range(_U(cnt)):
             good += 1 if dt[j] >= 0.0 and dt[j] <= _FMAX else 0
         bad |= good != cnt
-        _label(cand, nc, px, py, w, cxt, cyt, cnt, best, second, lab, do_marg)
-        _tile_sums(cand, nc, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, tsum)
+        _label(cand, nc, rob, lco[tx0 // _TILE, 0], lco[c, v], cnt, best, second, lab, do_marg)
+        # Widened once per tile, not once per candidate in the sums' masked passes.
+        b64 = _widened(best, best64, cnt)
+        s64 = _widened(second, second64, cnt if do_marg else 0)
+        _tile_sums(cand, nc, lab, dt, cxt, cyt, b64, s64, cnt, do_marg, do_mt, tsum)
         for k in range(nc):
             i = cand[k]
             if touched[i] == 0:
@@ -430,7 +492,7 @@ def _finish(px, py, act, labels, adj, acc, tlist, nts, bads, dA, want_pairs):
         pairs = _pairs(adj)
     else:
         pairs = np.empty((0, 2), dtype=np.int64)
-    return code, sums, centroid, adj, labels, pairs
+    return code, sums, centroid, adj, pairs
 
 
 @njit(cache=True)
@@ -453,17 +515,17 @@ def _pairs(adj):
 
 
 @njit(cache=True)
-def _failed(code, N, n):
+def _failed(code, N):
     return (code, np.zeros((4, N)), np.zeros((N, 2)), np.zeros((N, N), dtype=np.bool_),
-            np.zeros((n, n), dtype=np.int32), np.empty((0, 2), dtype=np.int64))
+            np.empty((0, 2), dtype=np.int64))
 
 
 @njit(cache=True)
-def _setup(positions, speeds, density, h, active, do_marg):
+def _setup(positions, speeds, density, h, lco, active, do_marg):
     """Checks, per-robot constants, output and per-chunk buffers, superblock candidate lists."""
     n = density.shape[0]
     N = positions.shape[0]
-    code, px, py, w, act, centres = _prepare(positions, speeds, active, n, h)
+    code, px, py, w, rob, act, centres = _prepare(positions, speeds, active, n, h, lco)
     nchunk = (n + _TILE - 1) // _TILE
     nsb = (n + _SUPER - 1) // _SUPER if N >= _SUPER_MIN_N and code == _OK else 0
     # Candidates per superblock, packed (CSR) into a list that grows by doubling.
@@ -480,62 +542,70 @@ def _setup(positions, speeds, density, h, active, do_marg):
             sb_list = grown
         sb_list[a:a + m] = out[:m]
         sb_ptr[s + 1] = a + m
-    return (code, px, py, w, act, centres, nsb, sb_ptr, sb_list,
-            np.empty((n, n), dtype=np.int32), np.zeros((N, N), dtype=np.bool_),
-            np.empty((nchunk, N, _NF)), np.zeros((nchunk, N), dtype=np.uint8),
-            np.empty((nchunk, N), dtype=np.int32), np.empty(nchunk, dtype=np.int64),
-            np.empty(nchunk, dtype=np.bool_))
+    return (code, px, py, w, rob, act, centres, nsb, sb_ptr, sb_list,
+            np.zeros((N, N), dtype=np.bool_), np.empty((nchunk, N, _NF)),
+            np.zeros((nchunk, N), dtype=np.uint8), np.empty((nchunk, N), dtype=np.int32),
+            np.empty(nchunk, dtype=np.int64), np.empty(nchunk, dtype=np.bool_))
 
 
+# The cores write the labels into the caller's (n, n) int32 array, so that a batch can hand each
+# env its slice of the batch's output instead of copying. Tile coordinates come twice: float64
+# (co) for the sums, and in the labelling precision (lco: the same array for float64), whose
+# dtype selects it; numba compiles one specialisation per dtype.
 @njit(cache=True)
-def _core_serial(positions, speeds, density, h, xt, yt, active, do_marg, do_mt, want_pairs):
-    (code, px, py, w, act, centres, nsb, sb_ptr, sb_list, labels, adj, acc, touched, tlist, nts,
-     bads) = _setup(positions, speeds, density, h, active, do_marg)
+def _core_serial(positions, speeds, density, h, co, lco, active, do_marg, do_mt, want_pairs,
+                 labels):
+    (code, px, py, w, rob, act, centres, nsb, sb_ptr, sb_list, adj, acc, touched, tlist, nts,
+     bads) = _setup(positions, speeds, density, h, lco, active, do_marg)
     if code != _OK:
-        return _failed(code, positions.shape[0], density.shape[0])
-    fbuf, lab, cand, lbuf, tsum = _scratch(positions.shape[0])
+        return _failed(code, positions.shape[0])
+    tbuf, fbuf, lab, cand, lbuf, tsum = _scratch(positions.shape[0], lco)
     for c in range(nts.shape[0]):
-        nts[c], bads[c] = _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb,
-                                 do_marg, do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf,
-                                 lab, cand, lbuf, tsum)
+        nts[c], bads[c] = _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr,
+                                 sb_list, nsb, do_marg, do_mt, labels, adj, acc[c], touched[c],
+                                 tlist[c], tbuf, fbuf, lab, cand, lbuf, tsum)
     return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
 @njit(cache=True)
-def _own_chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg, do_mt, labels,
-               adj, acc, touched, tlist, nts, bads):
+def _own_chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, nsb, do_marg,
+               do_mt, labels, adj, acc, touched, tlist, nts, bads):
     """:func:`_chunk` with scratch of its own, for one parallel task."""
-    fbuf, lab, cand, lbuf, tsum = _scratch(px.shape[0])
-    nts[c], bads[c] = _chunk(c, px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg,
-                             do_mt, labels, adj, acc[c], touched[c], tlist[c], fbuf, lab, cand,
-                             lbuf, tsum)
+    tbuf, fbuf, lab, cand, lbuf, tsum = _scratch(px.shape[0], lco)
+    nts[c], bads[c] = _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list,
+                             nsb, do_marg, do_mt, labels, adj, acc[c], touched[c], tlist[c],
+                             tbuf, fbuf, lab, cand, lbuf, tsum)
 
 
 # The parallel drivers keep their prange bodies to one call, with the index cast: numba types a
 # prange index as int64 in one pass and uint64 in another, and would compile the callee twice.
 @njit(cache=True, parallel=True)
-def _core_parallel(positions, speeds, density, h, xt, yt, active, do_marg, do_mt, want_pairs):
-    (code, px, py, w, act, centres, nsb, sb_ptr, sb_list, labels, adj, acc, touched, tlist, nts,
-     bads) = _setup(positions, speeds, density, h, active, do_marg)
+def _core_parallel(positions, speeds, density, h, co, lco, active, do_marg, do_mt, want_pairs,
+                   labels):
+    (code, px, py, w, rob, act, centres, nsb, sb_ptr, sb_list, adj, acc, touched, tlist, nts,
+     bads) = _setup(positions, speeds, density, h, lco, active, do_marg)
     if code != _OK:
-        return _failed(code, positions.shape[0], density.shape[0])
+        return _failed(code, positions.shape[0])
     # Chunks write disjoint label rows and only ever set adjacency entries to True, so the
     # threads' interleaving cannot change any output.
     for c in prange(nts.shape[0]):
-        _own_chunk(np.int64(c), px, py, w, act, centres, xt, yt, density, sb_ptr, sb_list, nsb, do_marg,
-                   do_mt, labels, adj, acc, touched, tlist, nts, bads)
+        _own_chunk(np.int64(c), px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list,
+                   nsb, do_marg, do_mt, labels, adj, acc, touched, tlist, nts, bads)
     return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
 @njit(cache=True, parallel=True)
-def _batch_parallel(positions, speeds, densities, h, xt, yt, active, do_marg, off, codes, mass,
-                    centroid, cost, adjacency, marginal):
+def _batch_parallel(positions, speeds, densities, h, co, lco, active, do_marg, want_labels, off,
+                    codes, mass, centroid, cost, adjacency, marginal, labels):
     # ``off`` (False) is passed in rather than written here: a literal argument would make numba
     # compile _core_serial and everything under it a second time, specialised on the constant.
+    n = densities.shape[1]
     for b in prange(codes.shape[0]):
         e = np.int64(b)
-        code, sums, cen, adj, _, _ = _core_serial(positions[e], speeds[e], densities[e], h, xt,
-                                                  yt, active[e], do_marg, off, off)
+        # Without ``want_labels``, ``labels`` is empty and each env labels into scratch.
+        lab = labels[e] if want_labels else np.empty((n, n), dtype=np.int32)
+        code, sums, cen, adj, _ = _core_serial(positions[e], speeds[e], densities[e], h, co, lco,
+                                               active[e], do_marg, off, off, lab)
         codes[e] = code
         mass[e] = sums[0]
         cost[e] = sums[1]
@@ -592,25 +662,34 @@ def _coerce(positions, speeds, density, side, active, batch: bool):
     return pos, spd, dens, s / n, act
 
 
-@functools.lru_cache(maxsize=8)
-def _tile_coords(n: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Cell-centre x and y of every tile in the kernel's flat tile order, built once per grid.
+@functools.lru_cache(maxsize=16)
+def _tile_coords(n: int, h: float, dtype: type) -> tuple[np.ndarray, np.ndarray]:
+    """Cell-centre coordinates of every tile in the kernel's flat tile order, built once per grid:
+    (co, lco), float64 for the sums and in ``dtype`` for labelling (the same array for float64;
+    float32 ones are the float64 centres rounded).
 
-    ``xt[tc]``: x of the cells of a tile in tile column ``tc``, rows of that column's width;
-    ``yt[tr, v]``: y of the cells of a tile in tile row ``tr``, rows of width ``_TILE`` (v = 0)
-    or of the last column's width (v = 1). Tiles at the bottom use the first rows only.
+    ``co[tc, 0]``: x of the cells of a tile in tile column ``tc``, rows of that column's width;
+    ``co[tr, 1 + v]``: y of the cells of a tile in tile row ``tr``, rows of width ``_TILE``
+    (v = 0) or of the last column's width (v = 1). Tiles at the bottom use the first rows only.
     """
     centres = (np.arange(n, dtype=np.float64) + 0.5) * h   # as the reference computes them
     nt = (n + _TILE - 1) // _TILE
     last = n - (nt - 1) * _TILE
-    xt = np.zeros((nt, _TILE * _TILE))
-    yt = np.zeros((nt, 2, _TILE * _TILE))
+    co = np.zeros((nt, 3, _TILE * _TILE))
     for t in range(nt):
         span = centres[t * _TILE:(t + 1) * _TILE]   # x of tile column t, y of tile row t
-        xt[t, :_TILE * span.size] = np.tile(span, _TILE)
+        co[t, 0, :_TILE * span.size] = np.tile(span, _TILE)
         for v, width in enumerate((_TILE, last)):
-            yt[t, v, :span.size * width] = np.repeat(span, width)
-    return xt, yt
+            co[t, 1 + v, :span.size * width] = np.repeat(span, width)
+    return co, co.astype(dtype, copy=False)
+
+
+def _label_dtype(precision: str) -> type:
+    try:
+        return _PRECISIONS[precision]
+    except (KeyError, TypeError):
+        allowed = " or ".join(map(repr, _PRECISIONS))
+        raise ValueError(f"precision must be {allowed}, got {precision!r}") from None
 
 
 def _message(code: int, index: str = "", density: str = "density") -> str:
@@ -625,7 +704,7 @@ def _uses_parallel(n: int) -> bool:
 
 def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, side: float, *,
               active: np.ndarray | None = None, marginal: bool = False,
-              mean_time: bool = False) -> CellStats:
+              mean_time: bool = False, precision: str = "float64") -> CellStats:
     """Generalized Voronoi partition of ``density`` and the per-robot integrals over its cells.
 
     Args:
@@ -636,20 +715,49 @@ def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, si
         active: (N,) bool; inactive robots own nothing (zero integrals, centroid = position).
         marginal: also compute each robot's ``H_t(without i) − H_t``.
         mean_time: also compute each robot's ``∫_{V_i} t_i ψ``.
+        precision: ``"float64"`` or ``"float32"``, the precision cells are labelled in (robot
+            and cell coordinates, ``1/v²``, the times compared). Integrals always accumulate in
+            float64. float32 labels twice as many cells per vector instruction (the whole call
+            gains less: labelling is a part of it); its labels may differ from float64's within
+            the tolerance below.
 
     Raises:
-        ValueError: naming the argument when a shape or value is not allowed.
+        ValueError: naming the argument when a shape or value is not allowed (with float32 also
+            speeds outside about [5.4e-20, 9.2e18] m/s, where ``1/v²`` is not a normal float32).
 
-    Grids of 250 000 cells (500²) or more use both cores (numba ``prange``); the result is bit-identical
-    to one core's. Set ``NUMBA_NUM_THREADS=1`` (or ``numba.set_num_threads(1)``) where many envs
-    already share the cores, e.g. one process per env. numba's default ``workqueue`` threading
-    layer must not be entered from two Python threads at once.
+    float32 tolerance: where a cell's float32 label ``L`` is not its fastest robot ``B``, their
+    exact times satisfy ``t_L − t_B ≤ 2⁻²⁰·(t_B + side/min(v_L, v_B))`` (2⁻²⁰ ≈ 9.5e-7: a
+    millionth of the best time plus of the time to cross Q). Derivation, with u = 2⁻²⁴ and
+    ``s = side/v``: rounding ``p``, ``q`` and ``w = 1/v²`` to float32 (``|q| ≤ side``, so
+    ``|p| ≤ side + |q − p|``) and the five float32 operations of ``((qx−px)² + (qy−py)²)·w``
+    give ``|t̃² − t²| ≤ 7u·t² + 4√2·u·s·t + 8u²·s²``. As ``t̃²_L ≤ t̃²_B``, ``t²_L − t²_B`` is at
+    most the two robots' errors; dividing by ``t_L + t_B`` (or bounding ``t_L − t_B`` by that sum
+    where it is below 7u·s) gives ``t_L − t_B ≤ 7u·t_L + 7.2u·s``, below ``2⁻²¹·(t_B + s)``; the
+    factor 2 left covers the float64 times' own rounding. Pruning is float64, on the float64
+    positions, and never drops ``B`` (its time is at most every robot's worst case over the
+    tile), so ``B`` always takes part in the float32 minimum.
+
+    Integrals with float32: ``mass`` and ``centroid`` are float64 sums over the float32 labels,
+    as float64 would sum them over those labels. ``cost``, ``mean_time`` and ``marginal`` widen
+    each float32 squared time to float64; it is within ``2⁻²¹·(t² + s·t) + 2⁻⁴⁴·s²`` of the exact
+    ``t²`` (the time within ``2⁻²¹·(t + 2s)`` of ``t``). Per robot, integrals also move with the
+    cells whose labels flip; the total time cost does not: ``|H_t − H_t(float64)| ≤
+    2⁻²⁰·(H_t + s_max·T + 2⁻²⁴·s_max²·M)``, with ``s_max = side/min(v)``, ``T = Σ mean_time`` and
+    ``M = total_mass`` (float64 values). All this holds while nothing overflows float32:
+    distances below ~1e19 m, squared times below ~3e38 s².
+
+    Grids of 250 000 cells (500²) or more use both cores (numba ``prange``); the result is
+    bit-identical to one core's. Set ``NUMBA_NUM_THREADS=1`` (or ``numba.set_num_threads(1)``)
+    where many envs already share the cores, e.g. one process per env. numba's default
+    ``workqueue`` threading layer must not be entered from two Python threads at once.
     """
+    dtype = _label_dtype(precision)
     pos, spd, dens, h, act = _coerce(positions, speeds, density, side, active, False)
     n = dens.shape[0]
     core = _core_parallel if _uses_parallel(n) else _core_serial
-    code, sums, cen, adj, labels, pairs = core(pos, spd, dens, h, *_tile_coords(n, h), act,
-                                               bool(marginal), bool(mean_time), True)
+    labels = np.empty((n, n), dtype=np.int32)
+    code, sums, cen, adj, pairs = core(pos, spd, dens, h, *_tile_coords(n, h, dtype), act,
+                                       bool(marginal), bool(mean_time), True, labels)
     if code:
         raise ValueError(_message(code))
     return CellStats(sums[0], cen, sums[1], pairs, adj, labels, sums[2] if marginal else None,
@@ -657,27 +765,33 @@ def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, si
 
 
 def partition_batch(positions: np.ndarray, speeds: np.ndarray, densities: np.ndarray,
-                    side: float, *, active: np.ndarray | None = None,
-                    marginal: bool = False) -> BatchCellStats:
+                    side: float, *, active: np.ndarray | None = None, marginal: bool = False,
+                    precision: str = "float64", labels: bool = False) -> BatchCellStats:
     """:func:`partition` for B independent envs (shapes gain a leading B), one env per thread.
 
-    Bit-identical to calling :func:`partition` on each env in turn.
+    Bit-identical to calling :func:`partition` on each env in turn, with the same ``precision``.
+    ``labels``: also return the cell labels, (B, n, n) int32 in ``BatchCellStats.labels``
+    (the kernel writes each env's straight into its slice: no copy).
     """
+    dtype = _label_dtype(precision)
     pos, spd, dens, h, act = _coerce(positions, speeds, densities, side, active, True)
     B, N = spd.shape
+    n = dens.shape[-1]
     codes = np.empty(B, dtype=np.int64)
     mass = np.empty((B, N))
     cen = np.empty((B, N, 2))
     cost = np.empty((B, N))
     adj = np.empty((B, N, N), dtype=np.bool_)
     marg = np.empty((B, N))
-    _batch_parallel(pos, spd, dens, h, *_tile_coords(dens.shape[-1], h), act, bool(marginal),
-                    False, codes, mass, cen, cost, adj, marg)
+    lab = np.empty((B, n, n) if labels else (0, 0, 0), dtype=np.int32)
+    _batch_parallel(pos, spd, dens, h, *_tile_coords(n, h, dtype), act, bool(marginal),
+                    bool(labels), False, codes, mass, cen, cost, adj, marg, lab)
     bad = np.flatnonzero(codes)
     if bad.size:
         b = int(bad[0])
         raise ValueError(_message(int(codes[b]), f"[{b}]", "densities"))
-    return BatchCellStats(mass, cen, cost, adj, marg if marginal else None)
+    return BatchCellStats(mass, cen, cost, adj, marg if marginal else None,
+                          lab if labels else None)
 
 
 def partition_numpy(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, side: float,

@@ -2,10 +2,10 @@
 
 - :class:`BatchedCoverageSim` — B worlds of one team size as arrays with a leading world axis;
   one step is a few array operations, one :func:`~tocc_env.partition.partition_batch` call and
-  one compiled observation pass for all B worlds. Phase 1 only, without the risk patch.
+  one compiled observation pass for all B worlds. Phase 1 only.
 - :class:`CoverageSimLoop` — the same interface over B :class:`~tocc_env.simulation.CoverageSim`
   stepped one after the other: the reference the batch is tested against, and the path for what
-  the batch does not do (accidents, the risk patch). :func:`coverage_worlds` picks one of the two.
+  the batch does not do (accidents). :func:`coverage_worlds` picks one of the two.
 - :class:`CoverageVectorEnv` — the Gymnasium ``vector_entry_point`` of ``tocc_env/Coverage-v0``.
 
 Both sims share their pieces with ``CoverageSim`` (:func:`~tocc_env.simulation.draw_world`, the
@@ -41,14 +41,11 @@ __all__ = ["BatchedCoverageSim", "CoverageSimLoop", "CoverageVectorEnv", "covera
 _CHUNK_BYTES = 4 << 20   # density grids per partition_batch call, bytes
 
 
-def _unbatchable(scenario: Scenario, risk_patch: int) -> str | None:
+def _unbatchable(scenario: Scenario) -> str | None:
     """Why :class:`BatchedCoverageSim` cannot run ``scenario`` (``None``: it can)."""
     if scenario.accident_rate > 0:
         return ("accidents (accident_rate > 0) move robots and change the partition one world at "
                 "a time")
-    if risk_patch:
-        return ("the risk patch (risk_patch > 0) needs each world's cell labels, which "
-                "partition_batch does not return")
     return None
 
 
@@ -84,8 +81,6 @@ class BatchedCoverageSim:
     Limits (:class:`CoverageSimLoop` has none of them; :func:`coverage_worlds` picks for you):
 
     - phase 1 only: ``accident_rate`` must be 0 (the incident manager runs per world);
-    - no risk patch (``risk_patch`` = 0): :func:`~tocc_env.partition.partition_batch` returns no
-      cell labels;
     - the worlds share the area side, grid resolution, step period, horizon and saturation, as
       every world of one :class:`~tocc_env.scenario.Scenario` or
       :class:`~tocc_env.scenarios.RandomizedFamily` does (a family varies the speeds, objects,
@@ -104,7 +99,7 @@ class BatchedCoverageSim:
                  risk_patch: int = 0):
         self.family, first, self.reward_scale, self.layout = configure(
             scenario, reward, reward_scale, n_neighbors, risk_patch)
-        why = _unbatchable(first, risk_patch)
+        why = _unbatchable(first)
         if why:
             raise ValueError(f"BatchedCoverageSim cannot run this: {why}. CoverageSimLoop runs "
                              f"it world by world (coverage_worlds() picks it for you).")
@@ -137,6 +132,8 @@ class BatchedCoverageSim:
         self.time_cost = np.zeros(b)
         self.rms_response_time = np.zeros(b)
         self.obs = np.zeros((b, n, self.layout.size), dtype=np.float32)
+        # The risk patch is cut out chunk by chunk, while the chunk's ψ is in the buffer.
+        self._patches = np.zeros((b, n, risk_patch * risk_patch), dtype=np.float32)
         self.dispatched = np.zeros((b, n), dtype=bool)
         self.dispatched.flags.writeable = False
         self.accidents = np.empty(b, dtype=object)   # accidents reached in the last step: none
@@ -213,9 +210,13 @@ class BatchedCoverageSim:
         for worlds in chunks:
             # Views, not gathered copies, when the whole batch is updated.
             sel = slice(worlds[0], worlds[-1] + 1) if whole else worlds
-            st = partition_batch(self.positions[sel], self.speeds[sel],
-                                 self._densities_of(worlds), self.side,
-                                 marginal=self.marginal is not None)
+            densities = self._densities_of(worlds)
+            patch = self.layout.patch > 0
+            st = partition_batch(self.positions[sel], self.speeds[sel], densities, self.side,
+                                 marginal=self.marginal is not None, labels=patch)
+            if patch:
+                self._patches[sel] = self.layout.patches(self.positions[sel], self.side,
+                                                         densities, st.labels)
             self.mass[sel], self.centroid[sel], self.cost[sel] = st.mass, st.centroid, st.cost
             self.adjacency[sel] = st.adjacency
             if st.marginal is not None:
@@ -254,7 +255,7 @@ class BatchedCoverageSim:
             positions=self.positions, speeds=self.speeds, side=self.side, horizon=self.horizon,
             time=self.time, centroids=self.centroid, prev_centroids=self.prev_centroids,
             period=self.period, mass=self.mass, cost=self.cost, adjacency=self.adjacency,
-            dispatched=self.dispatched, out=self.obs)
+            dispatched=self.dispatched, patches=self._patches, out=self.obs)
 
     def rewards(self) -> np.ndarray:
         """(B, N) rewards of the current state (``reward``, divided by ``reward_scale``)."""
@@ -269,7 +270,7 @@ class BatchedCoverageSim:
         never reset either.
         """
         sim = CoverageSim(self.scenarios[b], reward=self.reward, reward_scale=self.reward_scale,
-                          n_neighbors=self.layout.n_neighbors)
+                          n_neighbors=self.layout.n_neighbors, risk_patch=self.layout.patch)
         if self._started[b]:
             sim.restore(self.positions[b], int(self.steps[b]), self.prev_centroids[b],
                         self.velocity[b])
@@ -358,10 +359,15 @@ Worlds = BatchedCoverageSim | CoverageSimLoop
 def coverage_worlds(scenario: Scenario | RandomizedFamily, num_worlds: int, *,
                     reward: str = "team", reward_scale: float = 1e4, n_neighbors: int = 4,
                     risk_patch: int = 0) -> Worlds:
-    """B worlds: a :class:`BatchedCoverageSim` where it applies, else a :class:`CoverageSimLoop`."""
+    """B worlds: a :class:`BatchedCoverageSim` where it applies, else a :class:`CoverageSimLoop`.
+
+    One world always runs on the loop: a single ``CoverageSim`` step has less fixed cost than the
+    batch's array bookkeeping (measured in ``benchmarks/bench_scale.py``), with the same results.
+    """
     first = (scenario.sample(np.random.default_rng(0)) if isinstance(scenario, RandomizedFamily)
              else scenario)
-    per_world = isinstance(first, Scenario) and _unbatchable(first, risk_patch) is not None
+    per_world = isinstance(first, Scenario) and (num_worlds == 1
+                                                 or _unbatchable(first) is not None)
     cls = CoverageSimLoop if per_world else BatchedCoverageSim
     return cls(scenario, num_worlds, reward=reward, reward_scale=reward_scale,
                n_neighbors=n_neighbors, risk_patch=risk_patch)
@@ -373,7 +379,7 @@ class CoverageVectorEnv(VectorEnv):
     ## Description
     B independent copies of :class:`~tocc_env.gym_env.CoverageEnv` (one centralized controller
     per robot team) held by one :class:`BatchedCoverageSim`, so a step of all B envs costs one
-    partition call, not B Python env steps. Scenarios with accidents or the risk patch run on
+    partition call, not B Python env steps. Scenarios with accidents run on
     :class:`CoverageSimLoop` instead, with the same API. This is what
     ``gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=B)`` returns (``vectorization_mode=
     "vector_entry_point"``, the default for this id); it is bit-identical to
