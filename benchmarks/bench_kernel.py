@@ -210,7 +210,20 @@ def plot(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, (ax, by_cells) = plt.subplots(1, 2, figsize=(13, 4.8))
+    for k, N in enumerate(sorted({r["N"] for r in rows})):
+        sub = sorted((r for r in rows if r["N"] == N), key=lambda r: r["n"])
+        by_cells.loglog([r["n"] ** 2 for r in sub], [r["kernel"] * 1e3 for r in sub], "o-",
+                        color=f"C{k}", label=f"N = {N}")
+    # A slope-1 guide: growth at most linear in cells means no steeper than it.
+    cells = np.array(sorted({r["n"] ** 2 for r in rows}), dtype=float)
+    low = min(r["kernel"] for r in rows) * 1e3
+    by_cells.loglog(cells, low * cells / cells[0], "k--", alpha=0.5, label="∝ cells")
+    by_cells.set_xlabel("grid cells")
+    by_cells.set_ylabel("kernel time per call, ms")
+    by_cells.set_title("kernel time vs grid cells (1024²: 2 cores)")
+    by_cells.grid(True, which="both", alpha=0.3)
+    by_cells.legend(fontsize=8)
     for k, n in enumerate(sorted({r["n"] for r in rows})):
         sub = sorted((r for r in rows if r["n"] == n), key=lambda r: r["N"])
         color = f"C{k}"
@@ -240,7 +253,8 @@ def main() -> None:
                     help="seconds of repeats per timing (default 1, or 0.3 with --quick)")
     ap.add_argument("--max-repeats", type=int, default=2000)
     ap.add_argument("--out", type=Path, help="also write the Markdown table to this file")
-    ap.add_argument("--plot", type=Path, help="PNG of time vs N per grid (default: --out as .png)")
+    ap.add_argument("--plot", type=Path, help="PNG of time vs N per grid and of time per cell vs "
+                                              "grid cells (default: --out as .png)")
     ap.add_argument("--rss", nargs=3, metavar=("WHICH", "N", "n"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.rss:
