@@ -382,9 +382,24 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
                 _link(adj, lflat[cell - _U(1)], lab[row])
             for k in range(_U(tw)):
                 lflat[cell + k] = lab[row + k]
-        if nc > 1:
+        if nc == 2:
+            # A tile's cells are connected through their edges: if both candidates own some,
+            # two of those cells share an edge, so no scan is needed.
+            if _mixed(lab, cnt):
+                _link(adj, cand[0], cand[1])
+        elif nc > 2:
             _link_inside(lab, th, tw, adj)
     return nt, bad
+
+
+@njit(cache=True, inline="always")
+def _mixed(lab, cnt):
+    """Whether the first ``cnt`` labels are not all the same (a branch-free, vectorised test)."""
+    first = lab[0]
+    diff = 0
+    for j in range(_U(cnt)):
+        diff |= lab[j] ^ first
+    return diff != 0
 
 
 @njit(cache=True)
