@@ -28,9 +28,10 @@ How the kernel works: the grid is cut into 16×16-cell tiles. For each tile, onl
 least time to the tile is at most the smallest worst-case time of any robot (the second smallest
 with ``marginal``) can own a cell there; with 64 robots or more they are first pruned per
 128×128-cell superblock. A tile's cells are labelled by vectorised robot-by-robot minimum loops
-over its cells in flat order (their coordinates laid out once per grid), then summed per
-candidate by vectorised masked reductions (one unmasked pass when a single robot owns the tile);
-cell edges between robots come from comparing neighbouring labels. A row of tiles is a chunk,
+over its cells in flat order (their coordinates laid out once per grid), then summed per owner
+(found by a scan of the labels when there are 3 candidates or more) by vectorised masked
+reductions, one unmasked pass when a single robot owns the tile; cell edges between robots come
+from comparing neighbouring labels, and need no scan when a tile has two owners. A row of tiles is a chunk,
 with sums of its own; chunks are reduced in order, so the result does not depend on how many
 threads ran them. Memory is O(N² + G): labels, adjacency, per-chunk sums.
 """
@@ -48,6 +49,9 @@ from numba.extending import overload
 __all__ = ["BatchCellStats", "CellStats", "partition", "partition_batch", "partition_numpy"]
 
 _TILE = 16  # cells per tile side; a chunk (unit of parallel work and of reduction) is a tile row
+# From this many candidates a tile's owners are found by a scan of its labels, so the masked sums
+# run once per owner rather than once per candidate (below it the scan costs more than it saves).
+_SCAN_NC = 3
 _SUPER = 8 * _TILE  # superblock side, cells: for many robots, prune per superblock, then per tile
 _SUPER_MIN_N = 64  # fewer robots than this: prune each tile from all of them directly
 # Grid cells from which both cores are used (from 500²). On a quiet machine two cores already pay
@@ -285,10 +289,11 @@ def _link(adj, a, b):
 def _scratch(N, lco):
     """Per-chunk work arrays, reused across its tiles (flat tile order): best and second-best
     times in the labelling dtype (that of ``lco``), the same widened to float64, and density;
-    owners (int32, so that float32 labelling vectorises as wide as its times), candidates,
+    owners (int32, so that float32 labelling vectorises as wide as its times); the tile's
+    candidates, the owners among them and a zeroed seen-flag per robot (rows of one array),
     pruning bounds, per-candidate tile sums."""
     return (np.empty((2, _TILE * _TILE), dtype=lco.dtype), np.empty((3, _TILE * _TILE)),
-            np.empty(_TILE * _TILE, dtype=np.int32), np.empty(N, dtype=np.int64), np.empty(N),
+            np.empty(_TILE * _TILE, dtype=np.int32), np.zeros((3, N), dtype=np.int64), np.empty(N),
             np.empty((N, _NF)))
 
 
@@ -313,7 +318,7 @@ def _widened_impl(t, buf, cnt):
 
 @njit(cache=True)
 def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, nsb, do_marg,
-           do_mt, labels, adj, acc, touched, tlist, tbuf, fbuf, lab, cand, lbuf, tsum):
+           do_mt, labels, adj, acc, touched, tlist, tbuf, fbuf, lab, cands, lbuf, tsum):
     """Label and integrate one tile row of the grid into this chunk's own sums.
 
     Cells are labelled in the dtype of ``rob``, ``lco`` and ``tbuf``, and summed in float64 (with
@@ -334,6 +339,9 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
     dt = fbuf[2]
     dflat = density.reshape(n * n)
     lflat = labels.reshape(n * n)
+    cand = cands[0]
+    own = cands[1]
+    seen = cands[2]   # all zero between tiles
     nt = 0
     bad = False
     for tx0 in range(0, n, _TILE):
@@ -359,12 +367,26 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
             good += 1 if dt[j] >= 0.0 and dt[j] <= _FMAX else 0
         bad |= good != cnt
         _label(cand, nc, rob, lco[tx0 // _TILE, 0], lco[c, v], cnt, best, second, lab, do_marg)
-        # Widened once per tile, not once per candidate in the sums' masked passes.
+        no = nc   # owners among the candidates, in ascending order like them
+        if nc >= _SCAN_NC:
+            for j in range(_U(cnt)):
+                seen[lab[j]] = 1
+            no = 0
+            for k in range(nc):
+                i = cand[k]
+                if seen[i]:
+                    seen[i] = 0
+                    own[no] = i
+                    no += 1
+        else:
+            for k in range(nc):
+                own[k] = cand[k]
+        # Widened once per tile, not once per owner in the sums' masked passes.
         b64 = _widened(best, best64, cnt)
         s64 = _widened(second, second64, cnt if do_marg else 0)
-        _tile_sums(cand, nc, lab, dt, cxt, cyt, b64, s64, cnt, do_marg, do_mt, tsum)
-        for k in range(nc):
-            i = cand[k]
+        _tile_sums(own, no, lab, dt, cxt, cyt, b64, s64, cnt, do_marg, do_mt, tsum)
+        for k in range(no):
+            i = own[k]
             if touched[i] == 0:
                 # First touch stores, as 0 + x == x: no zeroing of the chunk's sums needed.
                 touched[i] = 1
@@ -382,12 +404,13 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
                 _link(adj, lflat[cell - _U(1)], lab[row])
             for k in range(_U(tw)):
                 lflat[cell + k] = lab[row + k]
-        if nc == 2:
-            # A tile's cells are connected through their edges: if both candidates own some,
-            # two of those cells share an edge, so no scan is needed.
-            if _mixed(lab, cnt):
-                _link(adj, cand[0], cand[1])
-        elif nc > 2:
+        if no == 2:
+            # A tile's cells are connected through their edges: if two robots own them all,
+            # cells of the two share an edge, so no scan is needed. With two candidates and no
+            # owner scan, first check that both own cells.
+            if nc > 2 or _mixed(lab, cnt):
+                _link(adj, own[0], own[1])
+        elif no > 2:
             _link_inside(lab, th, tw, adj)
     return nt, bad
 
@@ -424,7 +447,8 @@ def _link_inside(lab, th, tw, adj):
 # decides a label, so it changes integrals in the last bits only, the same bits on every call.
 @njit(cache=True, fastmath={"reassoc"})
 def _tile_sums(cand, nc, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, tsum):
-    """Per candidate k of a tile: Σψ, Σψx, Σψy, Σψt², Σψ(t₂² − t²), Σψt over the cells it owns."""
+    """Per robot ``cand[k]`` (a tile's owners, or its candidates): Σψ, Σψx, Σψy, Σψt²,
+    Σψ(t₂² − t²), Σψt over the cells it owns."""
     cnt = _U(cnt)
     for k in range(nc):
         i = cand[k]
