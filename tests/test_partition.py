@@ -65,8 +65,11 @@ def test_kernel_matches_numpy_reference(case):
     check(pos, speeds, dens, side, active=active)
 
 
-def test_flags_off_give_none_and_same_core():
-    pos, spd, dens, side = random_case(np.random.default_rng(1), 5, 30)
+@pytest.mark.parametrize("N, n", [(5, 30), (2, 17), (16, 100), (40, 70), (64, 200), (130, 150)])
+def test_flags_off_give_none_and_same_core(N, n):
+    # ``marginal`` keeps more candidates per tile; a robot's integrals must not change by a bit
+    # (so switching the reward leaves observations and trajectories as they were).
+    pos, spd, dens, side = random_case(np.random.default_rng(N * n), N, n)
     a = partition(pos, spd, dens, side)
     b = partition(pos, spd, dens, side, marginal=True, mean_time=True)
     assert a.marginal is None and a.mean_time is None

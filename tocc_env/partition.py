@@ -30,8 +30,8 @@ with ``marginal``) can own a cell there; with 64 robots or more they are first p
 128×128-cell superblock. A tile's cells are labelled by vectorised robot-by-robot minimum loops
 over its cells in flat order (their coordinates laid out once per grid), then summed per owner
 (found by a scan of the labels when there are 3 candidates or more) by vectorised masked
-reductions, one unmasked pass when a single robot owns the tile; cell edges between robots come
-from comparing neighbouring labels, and need no scan when a tile has two owners. A row of tiles is a chunk,
+reductions; cell edges between robots come from comparing neighbouring labels, and need no scan
+when a tile has two owners. A row of tiles is a chunk,
 with sums of its own; chunks are reduced in order, so the result does not depend on how many
 threads ran them. Memory is O(N² + G): labels, adjacency, per-chunk sums.
 """
@@ -458,23 +458,17 @@ def _tile_sums(cand, nc, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, t
         cs = 0.0
         mg = 0.0
         mt = 0.0
-        if nc == 1:
-            # A sole candidate owns the whole tile: no owner test.
-            for j in range(cnt):
-                psi = dt[j]
-                m += psi
-                sx += psi * cxt[j]
-                sy += psi * cyt[j]
-                cs += psi * best[j]
-        else:
-            # Products are masked, not ψ: another robot's time may be inf (0·inf is NaN).
-            for j in range(cnt):
-                own = lab[j] == i
-                psi = dt[j]
-                m += psi if own else 0.0
-                sx += psi * cxt[j] if own else 0.0
-                sy += psi * cyt[j] if own else 0.0
-                cs += psi * best[j] if own else 0.0
+        # Always masked, even for a sole owner: one loop shape gives one summation order, so a
+        # robot's sums do not depend on how many candidates its tiles had (e.g. with or without
+        # ``marginal``, which keeps two per tile). Products are masked, not ψ: another robot's
+        # time may be inf (0·inf is NaN).
+        for j in range(cnt):
+            own = lab[j] == i
+            psi = dt[j]
+            m += psi if own else 0.0
+            sx += psi * cxt[j] if own else 0.0
+            sy += psi * cyt[j] if own else 0.0
+            cs += psi * best[j] if own else 0.0
         if do_marg:
             for j in range(cnt):
                 mg += dt[j] * (second[j] - best[j]) if lab[j] == i else 0.0
