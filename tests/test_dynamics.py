@@ -32,9 +32,6 @@ def test_advance_equals_numpy_bit_for_bit(n, teams, saturate, seed):
     for w, g in zip(want, got):
         assert np.array_equal(w, g)
     np.testing.assert_array_equal(move(positions, want[0], 0.1, drift, 100.0), want[1])
-    inplace = positions.copy()
-    assert move(inplace, want[0], 0.1, drift, 100.0, out=inplace) is inplace
-    np.testing.assert_array_equal(inplace, want[1])
 
 
 def test_bad_shapes_raise_naming_the_argument():

@@ -69,27 +69,25 @@ def advance(actions: np.ndarray, speeds: np.ndarray, saturate: bool, positions: 
 
 
 def integrate(positions: np.ndarray, velocity: np.ndarray, scenario: Scenario, t: float,
-              duration: float, out: np.ndarray | None = None) -> np.ndarray:
+              duration: float) -> np.ndarray:
     """Positions after ``duration`` seconds of the constant command ``velocity`` from time ``t``."""
     return move(positions, velocity, duration, scenario.disturbance_displacement(t, duration),
-                scenario.side, out)
+                scenario.side)
 
 
 def move(positions: np.ndarray, velocity: np.ndarray, duration: float, drift: np.ndarray,
-         side: float, out: np.ndarray | None = None) -> np.ndarray:
+         side: float) -> np.ndarray:
     """``clip(p + u·duration + drift, 0, side)``: the move, projected onto Q = [0, side]².
 
     ``positions`` and ``velocity`` (…, N, 2); ``drift`` is ∫d over the period
     (:meth:`Scenario.disturbance_displacement`): (2,) for one team (N, 2), (B, 1, 2) for B teams
-    (B, N, 2). ``out`` may be ``positions`` itself.
+    (B, N, 2).
     """
     pos = _float_array(positions, None, "positions")
     vel = _float_array(velocity, pos.shape, "velocity")
-    result = np.empty(pos.shape) if out is None or not out.flags.c_contiguous else out
-    _run(vel, _NO_SPEEDS, False, False, pos, duration, drift, side, vel, result)
-    if out is not None and result is not out:
-        out[...] = result
-    return out if out is not None else result
+    out = np.empty(pos.shape)
+    _run(vel, _NO_SPEEDS, False, False, pos, duration, drift, side, vel, out)
+    return out
 
 
 def _run(actions, speeds, command, saturate, pos, duration, drift, side, velocity, out) -> None:
