@@ -9,7 +9,7 @@ import pytest
 
 from tocc_env import Scenario, scenarios
 from tocc_env.paths import CirclePath, LinearPath, WaypointPath
-from tocc_env.risk import RiskField, RiskObject
+from tocc_env.risk import RiskField, RiskObject, grid_batch
 
 
 def test_paper_preset_matches_section_5():
@@ -35,6 +35,46 @@ def test_grid_density_equals_pointwise():
     xx, yy = np.meshgrid(axis, axis)
     pts = np.stack([xx.ravel(), yy.ravel()], 1)
     assert grid.ravel() == pytest.approx(sc.risk.at(pts, 13.0), rel=1e-12)
+
+
+def _grid_reference(field, t):
+    """ψ on the grid the plain way: libm exp (math.exp, as the kernel's np.exp), then the base
+    plus one object's outer product at a time."""
+    out = np.full((field.resolution, field.resolution), field.base_risk)
+    for (cx, cy), amp, k in zip(field.centers(t), field._amplitudes, field._inv_two_sigma2):
+        gx = np.array([math.exp(-k * ((a - cx) * (a - cx))) for a in field.axis])
+        gy = np.array([amp * math.exp(-k * ((a - cy) * (a - cy))) for a in field.axis])
+        out = out + np.multiply.outer(gy, gx)
+    return out
+
+
+@pytest.mark.parametrize("m", [0, 1, 2, 3, 4, 5])
+def test_grid_is_bit_identical_to_the_per_object_sum(m):
+    # The kernel adds two objects per pass and shares exps on the diagonal; neither may change a
+    # bit of ((base + p0) + p1) + ….
+    rng = np.random.default_rng(m)
+    objects = []
+    for j in range(m):
+        c = tuple(float(v) for v in rng.uniform(-10.0, 110.0, size=2))
+        if j % 2:
+            c = (c[0], c[0])   # on the diagonal
+        objects.append(RiskObject(float(rng.uniform(0.0, 6.0)), float(rng.uniform(3.0, 20.0)),
+                                  LinearPath(c, (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2))))))
+    field = RiskField(100.0, 37, 0.1, tuple(objects))
+    for t in (0.0, 3.7):
+        assert field.grid(t).tobytes() == _grid_reference(field, t).tobytes()
+    paper = scenarios.paper().risk
+    assert paper.grid(3.0).tobytes() == _grid_reference(paper, 3.0).tobytes()
+
+
+def test_grid_batch_is_bit_identical_to_grid():
+    fields = [scenarios.paper().risk] + [scenarios.randomized(s).risk for s in range(12)]
+    fields = [f for f in fields if (f.side, f.resolution) == (100.0, 100)]
+    assert {len(f.objects) for f in fields} >= {0, 1, 2, 3}
+    times = np.linspace(0.0, 50.0, len(fields))
+    out = grid_batch(fields, times, np.empty((len(fields), 100, 100)))
+    for f, t, o in zip(fields, times, out):
+        assert o.tobytes() == f.grid(float(t)).tobytes()
 
 
 def test_disturbance_displacement_is_the_integral():

@@ -19,7 +19,14 @@ from tocc_env.scenario import Scenario
 @njit(cache=True)
 def _advance(actions, speeds, command, saturate, positions, duration, drift, team, side, velocity,
              out):
-    # Rows are the robots of all teams, flattened; row r moves with its team's drift[r // team].
+    # Arrays of any leading shape (…, N, 2), seen as rows: the robots of all teams, flattened;
+    # row r moves with its team's drift[r // team]. Reshaped here, where a view costs nothing.
+    actions = actions.reshape(-1, 2)
+    speeds = speeds.reshape(-1)
+    positions = positions.reshape(-1, 2)
+    drift = drift.reshape(-1, 2)
+    velocity = velocity.reshape(-1, 2)
+    out = out.reshape(-1, 2)
     for r in range(positions.shape[0]):
         if command:
             ax = actions[r, 0]
@@ -91,11 +98,10 @@ def move(positions: np.ndarray, velocity: np.ndarray, duration: float, drift: np
 
 
 def _run(actions, speeds, command, saturate, pos, duration, drift, side, velocity, out) -> None:
+    d = np.ascontiguousarray(drift, dtype=np.float64)
     team = pos.shape[-2] if pos.ndim > 1 else 1
-    rows = pos.reshape(-1, 2)
-    d = np.ascontiguousarray(drift, dtype=np.float64).reshape(-1, 2)
-    if d.shape[0] * team < rows.shape[0]:
-        raise ValueError(f"drift must have one (x, y) per team: got {d.shape[0]} for "
-                         f"{rows.shape[0] // team} teams")
-    _advance(actions.reshape(-1, 2), speeds.reshape(-1), command, bool(saturate), rows,
-             float(duration), d, team, float(side), velocity.reshape(-1, 2), out.reshape(-1, 2))
+    if d.size * team < pos.size:
+        raise ValueError(f"drift must have one (x, y) per team: got {d.size // 2} for "
+                         f"{pos.size // (2 * team)} teams")
+    _advance(actions, speeds, command, bool(saturate), pos, float(duration), d, team, float(side),
+             velocity, out)

@@ -51,16 +51,41 @@ def _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, out):
     gx = np.empty((m, n))
     gy = np.empty((m, n))
     for j in range(m):
-        for i in range(n):
-            gx[j, i] = np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 0]) ** 2)
-            gy[j, i] = amplitudes[j] * np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 1]) ** 2)
+        if centers[j, 0] == centers[j, 1]:
+            # On the diagonal (the paper's second object, always) both axes see the same
+            # arguments, so the same exp bits: half the exponentials, nothing changes.
+            for i in range(n):
+                e = np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 0]) ** 2)
+                gx[j, i] = e
+                gy[j, i] = amplitudes[j] * e
+        else:
+            for i in range(n):
+                gx[j, i] = np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 0]) ** 2)
+                gy[j, i] = amplitudes[j] * np.exp(-inv_two_sigma2[j] * (axis[i] - centers[j, 1]) ** 2)
+    # Each cell is ((base + p0) + p1) + p2 …, in that order (bit-identical to one pass per
+    # object), but two objects go per pass over a row: the first pass writes base + p0 + p1, so
+    # for m ≤ 2 the row is written once. (One pass with the object loop innermost is 3x slower:
+    # LLVM then does not vectorise over ix.)
     for iy in range(n):
-        for ix in range(n):
-            out[iy, ix] = base
-        for j in range(m):
-            row = gy[j, iy]
+        row = out[iy]
+        if m == 0:
+            row[:] = base
+        elif m == 1:
+            a = gy[0, iy]
             for ix in range(n):
-                out[iy, ix] += row * gx[j, ix]
+                row[ix] = base + a * gx[0, ix]
+        else:
+            a, b = gy[0, iy], gy[1, iy]
+            for ix in range(n):
+                row[ix] = (base + a * gx[0, ix]) + b * gx[1, ix]
+        for j in range(2, m - 1, 2):
+            a, b = gy[j, iy], gy[j + 1, iy]
+            for ix in range(n):
+                row[ix] = (row[ix] + a * gx[j, ix]) + b * gx[j + 1, ix]
+        if m > 2 and m % 2:
+            a = gy[m - 1, iy]
+            for ix in range(n):
+                row[ix] += a * gx[m - 1, ix]
 
 
 @njit(cache=True, parallel=True)
@@ -92,9 +117,12 @@ class RiskField:
 
     def centers(self, t: float) -> np.ndarray:
         """(M, 2) object centres m_j(t)."""
-        if not self.objects:
-            return np.zeros((0, 2))
-        return np.array([o.path.position(t, self.side) for o in self.objects], dtype=float)
+        # A plain loop into a flat list: a third cheaper than np.array of a comprehension of
+        # tuples (a comprehension is a function call on Python 3.11; nested lists convert slower).
+        xy = []
+        for o in self.objects:
+            xy += o.path.position(t, self.side)
+        return np.array(xy, dtype=float).reshape(-1, 2)
 
     def grid(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
         """ψ at the grid cell centres, shape (n, n) indexed ``[iy, ix]``."""

@@ -155,8 +155,9 @@ class Scenario:
             return np.zeros(2)
         if w == 0.0:
             return a * duration * np.array([0.0, 1.0])
-        return (a / w) * np.array([math.cos(w * t) - math.cos(w * (t + duration)),
-                                   math.sin(w * (t + duration)) - math.sin(w * t)])
+        k = a / w   # scaled as floats: the same bits as scaling the array, without a ufunc call
+        return np.array([k * (math.cos(w * t) - math.cos(w * (t + duration))),
+                         k * (math.sin(w * (t + duration)) - math.sin(w * t))])
 
     # ---- construction -------------------------------------------------------------------------
     def replace(self, **changes: Any) -> Scenario:

@@ -11,16 +11,67 @@ import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from tocc_env._validation import positive_float
 from tocc_env.dynamics import advance
 from tocc_env.incidents import Accident, IncidentManager
-from tocc_env.observation import ObservationLayout
-from tocc_env.partition import CellStats, partition
+from tocc_env.observation import ObservationLayout, _fill
+from tocc_env.partition import (
+    _ALL_ACTIVE,
+    CellStats,
+    _core_serial,
+    _message,
+    _tile_coords,
+    _uses_parallel,
+    partition,
+)
+from tocc_env.risk import _separable_grid
 from tocc_env.scenario import Scenario
 from tocc_env.scenarios import RandomizedFamily
 
 REWARDS = ("team", "marginal", "cell")
+
+
+@njit(cache=True)
+def _team_summary(cost, mass):
+    """``H_t`` and ``sqrt(H_t / M)`` (0 where M = 0) of one team, summed robot by robot."""
+    h = 0.0
+    m = 0.0
+    for i in range(cost.shape[0]):
+        h += cost[i]
+        m += mass[i]
+    return h, math.sqrt(h / m) if m > 0 else 0.0
+
+
+@njit(cache=True)
+def _summaries(cost, mass, time_cost, rms):
+    for b in range(cost.shape[0]):
+        h, r = _team_summary(cost[b], mass[b])
+        time_cost[b] = h
+        rms[b] = r
+
+
+# Not cached: numba's cache would not see edits to the functions it calls, which live in other
+# modules (a stale copy of an old kernel would run). Compiling it costs about a second, once per
+# process.
+@njit
+def _refresh(axis, centers, amplitudes, inv_two_sigma2, base, density, positions, speeds, h, co,
+             active, do_marg, off, on, labels, obs, side, elapsed, prev, period, dispatched, k):
+    """One world's ψ on the grid, its partition on one core, H_t and the fixed observation
+    entries: the compiled pieces of :class:`~tocc_env.risk.RiskField`,
+    :func:`~tocc_env.partition.partition` and :class:`~tocc_env.observation.ObservationLayout`
+    in one call. For a few robots, entering compiled code four times cost a fifth of a step.
+    ``off`` and ``on`` are False and True: as literals, they would make numba compile the
+    partition kernel a second time, specialised on the constants."""
+    _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, density)
+    code, sums, cen, adj, pairs = _core_serial(positions, speeds, density, h, co, co, active,
+                                               do_marg, off, on, labels)
+    time_cost, rms = _team_summary(sums[1], sums[0])
+    if code == 0:
+        _fill(obs, positions, speeds, side, elapsed, cen, prev, period, sums[0], sums[1], adj,
+              dispatched, k)
+    return code, sums, cen, adj, pairs, time_cost, rms
 
 
 class CoverageSim:
@@ -87,8 +138,11 @@ class CoverageSim:
         self.time = steps * sc.step_period
         self._speeds = sc.speeds_array
         self.resolved = ()
-        self.density = np.empty((sc.resolution, sc.resolution))
-        self._update_partition()
+        n = sc.resolution
+        self.density = np.empty((n, n))
+        h = sc.side / n
+        self._grid = (h, _tile_coords(n, h, np.float64)[0], _uses_parallel(n))
+        self._update()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """Advance one env step under ``actions`` (N, 2), fractions of each robot's top speed."""
@@ -105,16 +159,42 @@ class CoverageSim:
         # Whole steps times the period, not a running sum, so t stays exact over long episodes.
         self.time = self.steps * period
         self._prev_centroids = self.stats.centroid
-        self._update_partition()
-        return self.observations(), self.rewards(), self.steps >= sc.max_steps
+        obs = self._update()
+        return obs, self.rewards(), self.steps >= sc.max_steps
 
-    def _update_partition(self) -> None:
-        sc = self.scenario
-        sc.risk.grid(self.time, out=self.density)
-        self.stats = partition(self.positions, self._speeds, self.density, sc.side,
-                               active=self._covering(), marginal=self.reward == "marginal")
-        time_cost, rms = coverage_summary(self.stats.cost, self.stats.mass)
-        self.time_cost, self.rms_response_time = float(time_cost), float(rms)
+    def _update(self) -> np.ndarray:
+        """ψ, the partition and H_t at the current state, and the observations as
+        :meth:`observations` builds them (with the previous centroids as they are now)."""
+        sc, layout = self.scenario, self.layout
+        risk = sc.risk
+        h, co, parallel = self._grid
+        active = self._covering()
+        marginal = self.reward == "marginal"
+        if parallel:
+            # Both cores: numba cannot cache a compiled call into a parallel function (numba
+            # issue 8578), and for a grid this large the calls from Python cost nothing.
+            risk.grid(self.time, out=self.density)
+            self.stats = partition(self.positions, self._speeds, self.density, sc.side,
+                                   active=active, marginal=marginal)
+            self.time_cost, self.rms_response_time = coverage_summary(self.stats.cost,
+                                                                      self.stats.mass)
+            return self.observations()
+        labels = np.empty(self.density.shape, dtype=np.int32)
+        obs = np.empty((self.n, layout.size), dtype=np.float32)
+        code, sums, cen, adj, pairs, self.time_cost, self.rms_response_time = _refresh(
+            risk.axis, risk.centers(self.time), risk._amplitudes, risk._inv_two_sigma2,
+            risk.base_risk, self.density, self.positions, self._speeds, h, co,
+            _ALL_ACTIVE if active is None else active, marginal, False, True, labels, obs, sc.side,
+            self.time / sc.horizon, self._prev_centroids, sc.step_period, self.dispatched,
+            layout.n_neighbors)
+        if code:
+            raise ValueError(_message(code))
+        self.stats = CellStats(sums[0], cen, sums[1], pairs, adj, labels,
+                               sums[2] if marginal else None)
+        if layout.patch:
+            obs[:, layout.slices["risk_patch"]] = layout.patches(self.positions, sc.side,
+                                                                 self.density, labels)
+        return obs
 
     def _covering(self) -> np.ndarray | None:
         """Robots in the partition: ``None`` (all) unless some are away at accidents.
@@ -239,26 +319,30 @@ def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,
     return sc, np.array(sc.initial_positions, dtype=float)
 
 
-def coverage_summary(cost: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``H_t`` and ``sqrt(H_t / M)`` (0 where M = 0) over the last (robot) axis.
+def coverage_summary(cost: np.ndarray, mass: np.ndarray
+                     ) -> tuple[float, float] | tuple[np.ndarray, np.ndarray]:
+    """``H_t`` and ``sqrt(H_t / M)`` (0 where M = 0) over the last (robot) axis: floats for one
+    team, cost and mass (N,); (B,) arrays for B teams, (B, N).
 
-    sqrt(H_t / M) is the RMS time for the first robot to reach an accident drawn from ψ.
+    sqrt(H_t / M) is the RMS time for the first robot to reach an accident drawn from ψ. The
+    sums run as in a :class:`CoverageSim` step, so a batch of teams gets the same bits.
     """
-    if cost.ndim == 1:   # one team: scalar arithmetic is several times cheaper than ufuncs here
-        h, m = float(cost.sum()), float(mass.sum())
-        return h, math.sqrt(h / m) if m > 0 else 0.0
-    time_cost = cost.sum(axis=-1)
-    m = mass.sum(axis=-1)
-    ratio = np.divide(time_cost, m, out=np.zeros_like(time_cost), where=m > 0)
-    return time_cost, np.sqrt(ratio)
+    if cost.ndim == 1:
+        return _team_summary(cost, mass)
+    time_cost = np.empty(cost.shape[0])
+    rms = np.empty(cost.shape[0])
+    _summaries(cost, mass, time_cost, rms)
+    return time_cost, rms
 
 
 def reward_values(reward: str, scale: float, time_cost: float | np.ndarray, cost: np.ndarray,
                   marginal: np.ndarray | None) -> np.ndarray:
     """Per-robot rewards, shaped like ``cost``: (N,) for one team, (B, N) for B teams."""
     if reward == "team":
-        if cost.ndim == 1:   # one team: np.full is several times cheaper than broadcasting
-            return np.full(cost.shape, -float(time_cost) / scale)
+        if cost.ndim == 1:   # one team: fill is several times cheaper than broadcasting
+            out = np.empty(cost.shape)
+            out.fill(-float(time_cost) / scale)
+            return out
         return np.zeros_like(cost) + (-np.asarray(time_cost) / scale)[..., None]
     if reward == "marginal":
         return marginal / scale
