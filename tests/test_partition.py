@@ -159,6 +159,32 @@ def test_pruned_superblock_and_parallel_paths_match_reference(N, n):
     check(*random_case(rng, N, n, lo=-5.0, hi=105.0))
 
 
+def test_dominance_pruning_bound_holds_inside_the_rectangle():
+    # A tile drops a candidate that another robot beats everywhere in it (part._beats). Where
+    # the beaten robot is the faster one, t_i² − t_j² is concave and can peak inside, above
+    # every corner (a few of these draws do): sample each rectangle densely, with the peak itself.
+    rng = np.random.default_rng(7)
+    hits = {True: 0, False: 0}
+    for _ in range(4000):
+        x0, y0 = rng.uniform(0, 100, 2)
+        x1, y1 = np.array([x0, y0]) + rng.uniform(0.5, 30, 2)
+        px, py = rng.uniform(-20, 120, (2, 2))
+        w = 1 / rng.uniform(1, 20, 2) ** 2
+        if not part._beats(0, part._worst(0, px, py, w, x0, x1, y0, y1), 1,
+                           part._worst(1, px, py, w, x0, x1, y0, y1), px, py, w, x0, x1, y0, y1):
+            continue
+        hits[bool(w[1] > w[0])] += 1
+        xs, ys = np.linspace(x0, x1, 41), np.linspace(y0, y1, 41)
+        if w[0] != w[1]:
+            xs = np.append(xs, np.clip((w[0] * px[0] - w[1] * px[1]) / (w[0] - w[1]), x0, x1))
+            ys = np.append(ys, np.clip((w[0] * py[0] - w[1] * py[1]) / (w[0] - w[1]), y0, y1))
+        qx, qy = np.meshgrid(xs, ys)
+        ti = ((qx - px[0]) ** 2 + (qy - py[0]) ** 2) * w[0]
+        tj = ((qx - px[1]) ** 2 + (qy - py[1]) ** 2) * w[1]
+        assert (ti < tj).all()
+    assert hits[True] > 500 and hits[False] > 100
+
+
 def test_robots_far_outside_and_clustered():
     rng = np.random.default_rng(6)
     pos = np.concatenate([rng.normal(50, 0.5, (20, 2)), [[1e4, -1e4], [-300.0, 50.0]]])

@@ -27,7 +27,9 @@ integrals' bounds in :func:`partition`). float64 is the default, bit-identical t
 How the kernel works: the grid is cut into 16×16-cell tiles. For each tile, only robots whose
 least time to the tile is at most the smallest worst-case time of any robot (the second smallest
 with ``marginal``) can own a cell there; with 64 robots or more they are first pruned per
-128×128-cell superblock. A tile's cells are labelled by vectorised robot-by-robot minimum loops
+128×128-cell superblock. Then a candidate is dropped if the candidate of least worst-case time
+(with ``marginal``, each of the two least) is faster at every point of the tile, by a margin far
+above rounding. A tile's cells are labelled by vectorised robot-by-robot minimum loops
 over its cells in flat order (their coordinates laid out once per grid), then summed per owner
 (found by a scan of the labels when there are 3 candidates or more) by vectorised masked
 reductions; cell edges between robots come from comparing neighbouring labels, and need no scan
@@ -59,6 +61,7 @@ _SUPER_MIN_N = 64  # fewer robots than this: prune each tile from all of them di
 # 8 ms, measured on a loaded 2-core machine), so only calls of several milliseconds go parallel.
 _PARALLEL_CELLS = 250_000
 _SLACK = 1.0 + 1e-12  # widens pruning bounds past rounding, so pruning never changes a label
+_MARGIN = 2.0**-40  # relative margin of _undominated's test, far above its and the labels' rounding
 _FMAX = np.finfo(np.float64).max
 _U = np.uint64
 _ULP32 = 2.0**-24  # float32 unit roundoff: bound on the relative error of rounding to float32
@@ -217,6 +220,79 @@ def _select(src, px, py, w, x0, x1, y0, y1, two, out, lbuf):
     return m
 
 
+@njit(cache=True, inline="always")
+def _worst(i, px, py, w, x0, x1, y0, y1):
+    """Robot ``i``'s largest squared time to a rectangle."""
+    dxu = max(px[i] - x0, x1 - px[i])
+    dyu = max(py[i] - y0, y1 - py[i])
+    return (dxu * dxu + dyu * dyu) * w[i]
+
+
+@njit(cache=True, inline="always")
+def _beats(i, ui, j, uj, px, py, w, x0, x1, y0, y1):
+    """Whether robot ``i`` is faster than robot ``j`` everywhere in a rectangle, by a margin
+    (``ui``, ``uj``: their worst-case squared times there).
+
+    ``t_i² − t_j²`` is a quadratic in x plus one in y, so its maximum over the rectangle is at
+    most, per axis, the larger end value plus ``max(0, w_j − w_i)·L²/4`` (L the side: the
+    concave case's bulge over its chord). The test asks that bound to be below
+    ``−2⁻⁴⁰·(u_i + u_j)``, which covers its own rounding and the labels' (a few ulps of each
+    ``t²``, at most ``u``) many times over: then ``t_i² < t_j²`` holds as rounded at every cell.
+    (With float32 labels, ``j`` is then nowhere the exact fastest, so their tolerance still
+    holds.) False for NaN or an infinite margin (overflowed times).
+    """
+    p = px[i]
+    q = py[i]
+    r = px[j]
+    s = py[j]
+    wi = w[i]
+    wj = w[j]
+    bulge = max(0.0, wj - wi) * 0.25
+    gx = max(wi * ((x0 - p) * (x0 - p)) - wj * ((x0 - r) * (x0 - r)),
+             wi * ((x1 - p) * (x1 - p)) - wj * ((x1 - r) * (x1 - r))) + bulge * (x1 - x0) ** 2
+    gy = max(wi * ((y0 - q) * (y0 - q)) - wj * ((y0 - s) * (y0 - s)),
+             wi * ((y1 - q) * (y1 - q)) - wj * ((y1 - s) * (y1 - s))) + bulge * (y1 - y0) ** 2
+    return gx + gy < -_MARGIN * (ui + uj)
+
+
+@njit(cache=True, inline="always")
+def _undominated(cand, nc, px, py, w, x0, x1, y0, y1, two):
+    """Drop from ``cand[:nc]`` the robots beaten everywhere in the rectangle by its robot of
+    least worst-case time (``two``: and by that of the second least), order kept.
+
+    ``_select`` compares one robot's least time with another's worst; this compares times cell
+    by cell (:func:`_beats`), so it drops most candidates that would own nothing (``two``:
+    that would be neither fastest nor runner-up anywhere), and never changes a label or time.
+    """
+    b1 = 0
+    b2 = 0
+    u1 = np.inf
+    u2 = np.inf
+    for k in range(nc):
+        u = _worst(cand[k], px, py, w, x0, x1, y0, y1)
+        if u < u1:
+            b2 = b1
+            u2 = u1
+            b1 = k
+            u1 = u
+        elif u < u2:
+            b2 = k
+            u2 = u
+    i1 = cand[b1]
+    i2 = cand[b2]
+    m = 0
+    for k in range(nc):
+        j = cand[k]
+        if k != b1 and not (two and k == b2):
+            uj = _worst(j, px, py, w, x0, x1, y0, y1)
+            if (_beats(i1, u1, j, uj, px, py, w, x0, x1, y0, y1)
+                    and not (two and not _beats(i2, u2, j, uj, px, py, w, x0, x1, y0, y1))):
+                continue
+        cand[m] = j
+        m += 1
+    return m
+
+
 @njit(cache=True)
 def _superblock(s, nsb, act, px, py, w, centres, two, out, lbuf):
     """Candidates of superblock ``s`` (row-major in an nsb×nsb grid of _SUPER-cell squares)."""
@@ -351,20 +427,28 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
         if nsb > 0:
             s = (r0 // _SUPER) * nsb + tx0 // _SUPER
             src = sb_list[sb_ptr[s]:sb_ptr[s + 1]]
-        nc = _select(src, px, py, w, centres[tx0], centres[tx1 - 1], centres[r0], centres[r1 - 1],
-                     do_marg, cand, lbuf)
+        x0 = centres[tx0]
+        x1 = centres[tx1 - 1]
+        y0 = centres[r0]
+        y1 = centres[r1 - 1]
+        nc = _select(src, px, py, w, x0, x1, y0, y1, do_marg, cand, lbuf)
+        # Each candidate costs a labelling pass: drop those that can own no cell here (with
+        # ``marginal``, nor be a runner-up).
+        if nc > (2 if do_marg else 1):
+            nc = _undominated(cand, nc, px, py, w, x0, x1, y0, y1, do_marg)
         v = 1 if tw == _TILE else 2
         cxt = co[tx0 // _TILE, 0]
         cyt = co[c, v]
+        # Copied and checked in one pass (a second pass over dt costs more than the compares).
+        good = 0
         for r in range(th):
             row = _U(r * tw)
             cell = _U((r0 + r) * n + tx0)
             for k in range(_U(tw)):
-                dt[row + k] = dflat[cell + k]
+                x = dflat[cell + k]
+                dt[row + k] = x
+                good += 1 if x >= 0.0 and x <= _FMAX else 0
         cnt = th * tw
-        good = 0
-        for j in range(_U(cnt)):
-            good += 1 if dt[j] >= 0.0 and dt[j] <= _FMAX else 0
         bad |= good != cnt
         _label(cand, nc, rob, lco[tx0 // _TILE, 0], lco[c, v], cnt, best, second, lab, do_marg)
         no = nc   # owners among the candidates, in ascending order like them
@@ -378,6 +462,9 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
                     seen[i] = 0
                     own[no] = i
                     no += 1
+        elif nc == 2 and not _mixed(lab, cnt):
+            own[0] = lab[0]   # one owner: its sums run once, unmasked
+            no = 1
         else:
             for k in range(nc):
                 own[k] = cand[k]
@@ -406,10 +493,8 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
                 lflat[cell + k] = lab[row + k]
         if no == 2:
             # A tile's cells are connected through their edges: if two robots own them all,
-            # cells of the two share an edge, so no scan is needed. With two candidates and no
-            # owner scan, first check that both own cells.
-            if nc > 2 or _mixed(lab, cnt):
-                _link(adj, own[0], own[1])
+            # cells of the two share an edge, so no scan is needed.
+            _link(adj, own[0], own[1])
         elif no > 2:
             _link_inside(lab, th, tw, adj)
     return nt, bad
@@ -443,38 +528,54 @@ def _link_inside(lab, th, tw, adj):
                     _link(adj, a, b)
 
 
-# Reassociation lets LLVM vectorise these sums (several partial sums per field). Nothing here
-# decides a label, so it changes integrals in the last bits only, the same bits on every call.
-@njit(cache=True, fastmath={"reassoc"})
-def _tile_sums(cand, nc, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, tsum):
-    """Per robot ``cand[k]`` (a tile's owners, or its candidates): Σψ, Σψx, Σψy, Σψt²,
+# Reassociation lets LLVM vectorise these sums (several partial sums per field), contraction
+# fuses their multiply-adds. Nothing here decides a label, so it changes integrals in the last
+# bits only, the same bits on every call.
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _tile_sums(own, no, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, tsum):
+    """Per owner ``own[k]`` of a tile (all ``no`` of them, no other robot): Σψ, Σψx, Σψy, Σψt²,
     Σψ(t₂² − t²), Σψt over the cells it owns."""
     cnt = _U(cnt)
-    for k in range(nc):
-        i = cand[k]
+    for k in range(no):
+        i = own[k]
         m = 0.0
         sx = 0.0
         sy = 0.0
         cs = 0.0
         mg = 0.0
         mt = 0.0
-        # Always masked, even for a sole owner: one loop shape gives one summation order, so a
-        # robot's sums do not depend on how many candidates its tiles had (e.g. with or without
-        # ``marginal``, which keeps two per tile). Products are masked, not ψ: another robot's
-        # time may be inf (0·inf is NaN).
-        for j in range(cnt):
-            own = lab[j] == i
-            psi = dt[j]
-            m += psi if own else 0.0
-            sx += psi * cxt[j] if own else 0.0
-            sy += psi * cyt[j] if own else 0.0
-            cs += psi * best[j] if own else 0.0
-        if do_marg:
+        # The loops are chosen by the number of owners, never of candidates, so a robot's sums
+        # do not depend on how many candidates its tiles had (e.g. with or without
+        # ``marginal``, which keeps two per tile). A sole owner owns every cell: no mask.
+        if no == 1:
             for j in range(cnt):
-                mg += dt[j] * (second[j] - best[j]) if lab[j] == i else 0.0
-        if do_mt:
+                psi = dt[j]
+                m += psi
+                sx += psi * cxt[j]
+                sy += psi * cyt[j]
+                cs += psi * best[j]
+            if do_marg:
+                for j in range(cnt):
+                    mg += dt[j] * (second[j] - best[j])
+            if do_mt:
+                for j in range(cnt):
+                    mt += dt[j] * np.sqrt(best[j])
+        else:
+            # ψ is masked for the coordinates, the product for a time: another robot's time
+            # may be inf (0·inf is NaN).
             for j in range(cnt):
-                mt += dt[j] * np.sqrt(best[j]) if lab[j] == i else 0.0
+                mine = lab[j] == i
+                psi = dt[j] if mine else 0.0
+                m += psi
+                sx += psi * cxt[j]
+                sy += psi * cyt[j]
+                cs = cs + dt[j] * best[j] if mine else cs
+            if do_marg:
+                for j in range(cnt):
+                    mg += dt[j] * (second[j] - best[j]) if lab[j] == i else 0.0
+            if do_mt:
+                for j in range(cnt):
+                    mt += dt[j] * np.sqrt(best[j]) if lab[j] == i else 0.0
         tsum[k, 0] = m
         tsum[k, 1] = sx
         tsum[k, 2] = sy
