@@ -129,9 +129,14 @@ class RiskField:
         n = self.resolution
         if out is None:
             out = np.empty((n, n))
-        _separable_grid(self.axis, self.centers(t), self._amplitudes, self._inv_two_sigma2,
-                        self.base_risk, out)
+        _separable_grid(*self.grid_arguments(t), out)
         return out
+
+    def grid_arguments(self, t: float) -> tuple:
+        """What the compiled grid kernel reads at time ``t``, for a compiled caller that fills
+        the grid itself (:class:`~tocc_env.simulation.CoverageSim`): axis, centres, amplitudes,
+        1/2σ², base risk."""
+        return self.axis, self.centers(t), self._amplitudes, self._inv_two_sigma2, self.base_risk
 
     def at(self, points: np.ndarray, t: float) -> np.ndarray:
         """ψ at arbitrary points (K, 2)."""

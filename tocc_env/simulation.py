@@ -182,8 +182,7 @@ class CoverageSim:
         labels = np.empty(self.density.shape, dtype=np.int32)
         obs = np.empty((self.n, layout.size), dtype=np.float32)
         code, sums, cen, adj, pairs, self.time_cost, self.rms_response_time = _refresh(
-            risk.axis, risk.centers(self.time), risk._amplitudes, risk._inv_two_sigma2,
-            risk.base_risk, self.density, self.positions, self._speeds, h, co,
+            *risk.grid_arguments(self.time), self.density, self.positions, self._speeds, h, co,
             _ALL_ACTIVE if active is None else active, marginal, False, True, labels, obs, sc.side,
             self.time / sc.horizon, self._prev_centroids, sc.step_period, self.dispatched,
             layout.n_neighbors)
