@@ -93,6 +93,29 @@ def test_exact_ties_go_to_the_lowest_index():
     assert st_.labels[4, 4] == 0
 
 
+@pytest.mark.parametrize("pos, spd", [
+    # The first two candidates of every tile tie exactly (coincident, or mirror images about a
+    # column of cell centres), and a third wins some cells: the seeding pass of ``marginal``
+    # must give the first of the two, with the other as the runner-up, like the one-by-one loop.
+    ([[3.5, 4.5], [3.5, 4.5], [8.5, 8.5]], [1.0, 1.0, 1.5]),
+    ([[3.5, 4.5], [5.5, 4.5], [4.5, 9.5]], [2.0, 2.0, 2.0]),
+    ([[5.5, 4.5], [3.5, 4.5], [4.5, 0.5], [4.5, 0.5]], [1.0, 1.0, 3.0, 3.0]),
+    # Squared times that overflow to inf for the first robots: the tie at inf still has an owner.
+    ([[1e160, 1e160], [1e160, 1e160], [2.5, 2.5]], [1.0, 1.0, 1.0]),
+])
+def test_marginal_seeding_pair_keeps_labels_ties_and_runner_up(pos, spd):
+    n = 10
+    dens = np.random.default_rng(0).uniform(0.5, 1.0, (n, n))
+    pos = np.array(pos)
+    with np.errstate(over="ignore", invalid="ignore"):
+        a = partition(pos, np.array(spd), dens, float(n), marginal=True)
+        b = partition_numpy(pos, np.array(spd), dens, float(n), marginal=True)
+    plain = partition(pos, np.array(spd), dens, float(n))
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.labels, plain.labels)
+    np.testing.assert_array_equal(a.cost, plain.cost)
+    np.testing.assert_allclose(a.marginal, b.marginal, rtol=1e-12, atol=0)
+
 def test_coincident_robots_one_owns_nothing():
     rng = np.random.default_rng(2)
     pos = np.array([[30.0, 40.0], [30.0, 40.0], [70.0, 60.0]])

@@ -318,16 +318,38 @@ def _label(cands, nc, rob, cxt, cyt, cnt, best, second, lab, do_marg):
     p = rob[0, i]
     q = rob[1, i]
     wi = rob[2, i]
-    for j in range(cnt):
-        dx = cxt[j] - p
-        dy = cyt[j] - q
-        best[j] = (dx * dx + dy * dy) * wi
-        lab[j] = i
-    if do_marg:
+    k0 = 1
+    if do_marg and nc >= 2:
+        # The first two seed together: one pass that stores the minimum and the runner-up,
+        # rather than a seeding pass, a +inf pass and one that reloads and rewrites all three.
+        # Ties go to the first, as below, so labels and times are the one-by-one minimum's.
+        i2 = cands[1]
+        p2 = rob[0, i2]
+        q2 = rob[1, i2]
+        w2 = rob[2, i2]
         for j in range(cnt):
-            second[j] = np.inf
+            dx = cxt[j] - p
+            dy = cyt[j] - q
+            t = (dx * dx + dy * dy) * wi
+            dx = cxt[j] - p2
+            dy = cyt[j] - q2
+            t2 = (dx * dx + dy * dy) * w2
+            lt = t2 < t
+            best[j] = t2 if lt else t
+            second[j] = t if lt else t2
+            lab[j] = i2 if lt else i
+        k0 = 2
+    else:
+        for j in range(cnt):
+            dx = cxt[j] - p
+            dy = cyt[j] - q
+            best[j] = (dx * dx + dy * dy) * wi
+            lab[j] = i
+        if do_marg:
+            for j in range(cnt):
+                second[j] = np.inf
     # Branch-free selects, so LLVM vectorises the robot-vs-tile loops.
-    for k in range(1, nc):
+    for k in range(k0, nc):
         i = cands[k]
         p = rob[0, i]
         q = rob[1, i]
@@ -537,7 +559,9 @@ def _tile_sums(own, no, lab, dt, cxt, cyt, best, second, cnt, do_marg, do_mt, ts
     Σψ(t₂² − t²), Σψt over the cells it owns."""
     cnt = _U(cnt)
     for k in range(no):
-        i = own[k]
+        # The label's own type: an int64 owner would widen every int32 label before the compare
+        # (a vpmovsxdq per 4 cells, ~10% of a masked pass).
+        i = lab.dtype.type(own[k])
         m = 0.0
         sx = 0.0
         sy = 0.0

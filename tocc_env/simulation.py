@@ -3,6 +3,10 @@
 It holds the state (positions, time, the current partition), advances it by one env step from an
 (N, 2) action array, and produces the (N, D) observation block, the (N,) rewards and per-robot
 statistics. The env classes only translate to and from their APIs (dicts, spaces, seeding).
+
+A step makes two compiled calls: the motion (:func:`~tocc_env.dynamics.advance`), then ψ, the
+partition, H_t and the observation block together (``_refresh``), because for the paper's four
+robots entering compiled code, not the arithmetic, was what the glue around the kernel cost.
 """
 
 from __future__ import annotations
