@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from tocc_env import scenarios
+from tocc_env.dynamics import advance
 from tocc_env.partition import _core_serial, partition
 from tocc_env.simulation import CoverageSim, coverage_summary
 
@@ -61,3 +62,19 @@ def test_two_core_grid_steps_like_one_core():
     assert len(both) == len(one)
     for a, b in zip(both, one):
         np.testing.assert_array_equal(a, b)
+
+
+def test_step_checks_the_action_shape_and_moves_like_advance():
+    sim = CoverageSim(scenarios.paper())
+    sim.reset(np.random.default_rng(4))
+    with pytest.raises(ValueError, match=r"actions must have shape \(4, 2\), got \(3, 2\)"):
+        sim.step(np.zeros((3, 2)))
+    start, t = sim.positions.copy(), sim.time
+    actions = [[0.3, -0.2], [2.0, 0.0], [0.0, 0.0], [-1.0, 1.0]]   # a list, one row to saturate
+    sim.step(actions)
+    sc = sim.scenario
+    velocity, moved = advance(np.array(actions), sc.speeds_array, sc.saturate, start,
+                              sc.step_period, sc.disturbance_displacement(t, sc.step_period),
+                              sc.side)
+    np.testing.assert_array_equal(sim.velocity, velocity)
+    np.testing.assert_array_equal(sim.positions, moved)

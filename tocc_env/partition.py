@@ -83,7 +83,9 @@ _MESSAGES = {
 _ALL_ACTIVE = np.empty(0, dtype=np.bool_)  # sentinel the kernels read as "every robot active"
 
 
-@dataclass(frozen=True, slots=True)
+# Not frozen: a frozen dataclass's __init__ sets each field through object.__setattr__, ~0.8 µs
+# more per construction, and one is built at every env step.
+@dataclass(slots=True)
 class CellStats:
     """Per-robot integrals over the robots' generalized Voronoi cells (one env, one instant).
 

@@ -4,7 +4,7 @@ It holds the state (positions, time, the current partition), advances it by one 
 (N, 2) action array, and produces the (N, D) observation block, the (N,) rewards and per-robot
 statistics. The env classes only translate to and from their APIs (dicts, spaces, seeding).
 
-A step makes two compiled calls: the motion (:func:`~tocc_env.dynamics.advance`), then ψ, the
+A step makes two compiled calls: the motion (as :func:`~tocc_env.dynamics.advance`), then ψ, the
 partition, H_t and the observation block together (``_refresh``), because for the paper's four
 robots entering compiled code, not the arithmetic, was what the glue around the kernel cost.
 """
@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from tocc_env._validation import positive_float
-from tocc_env.dynamics import advance
+from tocc_env.dynamics import _advance
 from tocc_env.incidents import Accident, IncidentManager
 from tocc_env.observation import ObservationLayout, _fill
 from tocc_env.partition import (
@@ -152,8 +152,15 @@ class CoverageSim:
         """Advance one env step under ``actions`` (N, 2), fractions of each robot's top speed."""
         sc = self.scenario
         period = sc.step_period
-        self.velocity, moved = advance(actions, self._speeds, sc.saturate, self.positions, period,
-                                       sc.disturbance_displacement(self.time, period), sc.side)
+        # advance()'s own checks, reduced to what the sim's arrays leave open (its positions and
+        # speeds are its own float64 arrays): a fifth of the motion's cost at every step.
+        act = np.ascontiguousarray(actions, dtype=np.float64)
+        if act.shape != self.positions.shape:
+            raise ValueError(f"actions must have shape {self.positions.shape}, got {act.shape}")
+        self.velocity, moved = np.empty((self.n, 2)), np.empty((self.n, 2))
+        _advance(act, self._speeds, True, sc.saturate, self.positions, period,
+                 sc.disturbance_displacement(self.time, period), self.n, sc.side, self.velocity,
+                 moved)
         if self.incidents is None:
             self.positions = moved
         else:
