@@ -16,18 +16,29 @@ from tocc_env.scenario import Scenario
 def timed_steps(step: Callable[[], None], seconds: float, repeats: int) -> tuple[float, float]:
     """Median and best seconds per call over ``repeats`` runs of about ``seconds`` each, after a
     warm-up (the best is the steadier figure where other jobs share the cores)."""
-    t0 = time.perf_counter()
-    step()
-    step()
-    per = max((time.perf_counter() - t0) / 2, 1e-7)
-    count = max(3, int(seconds / per))
-    samples = []
-    for _ in range(repeats):
+    return timed_interleaved({"step": step}, seconds, repeats)["step"]
+
+
+def timed_interleaved(steps: dict[str, Callable[[], None]], seconds: float, repeats: int
+                      ) -> dict[str, tuple[float, float]]:
+    """:func:`timed_steps` for several callables at once, their runs taken in turn (one run of
+    each per round), so that a change in the machine's load falls on all of them alike and
+    their ratios stay steady."""
+    counts = {}
+    for name, step in steps.items():
         t0 = time.perf_counter()
-        for _ in range(count):
-            step()
-        samples.append((time.perf_counter() - t0) / count)
-    return statistics.median(samples), min(samples)
+        step()
+        step()
+        per = max((time.perf_counter() - t0) / 2, 1e-7)
+        counts[name] = max(3, int(seconds / per))
+    samples: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            t0 = time.perf_counter()
+            for _ in range(counts[name]):
+                step()
+            samples[name].append((time.perf_counter() - t0) / counts[name])
+    return {name: (statistics.median(s), min(s)) for name, s in samples.items()}
 
 
 def parallel_env_step(sc: Scenario) -> Callable[[], None]:

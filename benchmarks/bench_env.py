@@ -1,7 +1,8 @@
 """Env speed on the paper preset: kernel per call, ParallelEnv and Gymnasium steps/s, peak memory.
 
-Each time is the median of repeated runs; the plain numpy partition on the same grid is measured
-in the same run, and every result is also given as a ratio to it (these machines are shared).
+Each time is the median of repeated runs, the rows' runs taken in turn; the plain numpy partition
+on the same grid is measured in the same run, and every result is also given as a ratio to it
+(these machines are shared).
 
     python benchmarks/bench_env.py [--seconds 0.5] [--out results.md]
 """
@@ -13,7 +14,7 @@ import resource
 import tracemalloc
 
 import numpy as np
-from _harness import gym_env_step, parallel_env_step, timed_steps
+from _harness import gym_env_step, parallel_env_step, timed_interleaved
 
 from tocc_env import scenarios
 from tocc_env.partition import partition, partition_numpy
@@ -40,33 +41,31 @@ def main() -> None:
     dens = sc.risk.grid(3.0)
     speeds = sc.speeds_array
     partition(pos, speeds, dens, sc.side)      # compile outside the timing
-    def timed(fn) -> float:
-        return timed_steps(fn, args.seconds, args.repeats)[0]
-
-    kernel = timed(lambda: partition(pos, speeds, dens, sc.side))
-    numpy_ref = timed(lambda: partition_numpy(pos, speeds, dens, sc.side))
-    density = timed(lambda: sc.risk.grid(3.0, out=dens))
-
-    par = timed(parallel_env_step(sc))
-    gym = timed(gym_env_step(sc))
+    times = timed_interleaved({
+        "numpy broadcasting partition (reference)":
+            lambda: partition_numpy(pos, speeds, dens, sc.side),
+        "partition kernel": lambda: partition(pos, speeds, dens, sc.side),
+        "risk density on the grid": lambda: sc.risk.grid(3.0, out=dens),
+        "ParallelEnv.step (dict API)": parallel_env_step(sc),
+        "Gymnasium env step (make, wrappers)": gym_env_step(sc),
+    }, args.seconds, args.repeats)
+    numpy_ref, numpy_best = times["numpy broadcasting partition (reference)"]
     step = parallel_env_step(sc)
     peak_step = _peak_traced(lambda: [step() for _ in range(100)])
     peak_numpy = _peak_traced(lambda: partition_numpy(pos, speeds, dens, sc.side))
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    rows = [
-        ("numpy broadcasting partition (reference)", numpy_ref, f"{peak_numpy / 1e6:.2f} MB traced"),
-        ("partition kernel", kernel, "O(N + G)"),
-        ("risk density on the grid", density, ""),
-        ("ParallelEnv.step (dict API)", par, f"{peak_step / 1e6:.3f} MB traced over 100 steps"),
-        ("Gymnasium env step (make, wrappers)", gym, ""),
-    ]
+    memory = {"numpy broadcasting partition (reference)": f"{peak_numpy / 1e6:.2f} MB traced",
+              "partition kernel": "O(N + G)",
+              "ParallelEnv.step (dict API)": f"{peak_step / 1e6:.3f} MB traced over 100 steps"}
     lines = [(f"Paper preset: N = {sc.n_robots}, {sc.resolution}² grid; "
-              f"peak RSS of this process {rss_mb:.0f} MB."), "",
-             "| what | time per call | per second | × numpy partition | memory |",
-             "|---|---:|---:|---:|---|"]
-    for name, sec, mem in rows:
-        lines.append(f"| {name} | {sec * 1e6:.1f} µs | {1 / sec:,.0f} | {sec / numpy_ref:.3f} | {mem} |")
+              f"peak RSS of this process {rss_mb:.0f} MB. Medians of {args.repeats} runs of "
+              f"~{args.seconds} s, the rows' runs taken in turn; '(best)' the fastest run."), "",
+             "| what | time per call | (best) | per second | × numpy partition | (best) | memory |",
+             "|---|---:|---:|---:|---:|---:|---|"]
+    for name, (sec, best) in times.items():
+        lines.append(f"| {name} | {sec * 1e6:.1f} µs | {best * 1e6:.1f} µs | {1 / sec:,.0f} | "
+                     f"{sec / numpy_ref:.3f} | {best / numpy_best:.3f} | {memory.get(name, '')} |")
     table = "\n".join(lines)
     print(table)
     if args.out:
