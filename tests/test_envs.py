@@ -182,6 +182,9 @@ def test_unsaturated_scenario_has_unbounded_actions():
     env.step({a: np.array([30.0, 0.0]) for a in env.agents})
     assert env.positions[0, 0] - before[0, 0] == pytest.approx(30 * 8 * 0.01 - (np.cos(0.01) - 1) * 0,
                                                               abs=0.02)
+    # Unbounded is not infinite: inf is refused as in a bounded space.
+    with pytest.raises(ValueError, match="robot_2.*NaN or inf"):
+        env.step({a: np.array([np.inf if a == "robot_2" else 0.0, 0.0]) for a in env.agents})
 
 
 @pytest.mark.parametrize("bad, err, match", [

@@ -13,6 +13,7 @@ from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 
 def finite_float(value: Any, name: str, *, minimum: float | None = None) -> float:
@@ -73,6 +74,18 @@ def as_action(action: Any, who: str, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+@njit(cache=True)
+def _within(values, limit):
+    # One compiled pass, for a team of four as for a batch: it beat both a Python loop over the
+    # floats and numpy's reductions. NaN fails the comparisons; inf fails the second even where
+    # the action space is unbounded (limit = inf).
+    for v in values:
+        a = abs(v)
+        if not (a <= limit and a < np.inf):
+            return False
+    return True
+
+
 def check_actions(actions: np.ndarray, names: list[str], bound: float) -> np.ndarray:
     """Reject NaN / inf rows and rows outside [-bound, bound], naming the robots at fault.
 
@@ -80,10 +93,7 @@ def check_actions(actions: np.ndarray, names: list[str], bound: float) -> np.nda
     ``"env b robot_i"``; ``names`` are the N robots' names.
     """
     limit = bound * (1.0 + 1e-6)
-    if actions.size <= 64:   # one team: Python floats beat two numpy reductions here
-        if all(-limit <= v <= limit for v in actions.ravel().tolist()):   # NaN fails too
-            return actions
-    elif np.abs(actions).max() <= limit:
+    if _within(actions.reshape(-1), limit):
         return actions
     bad = ~np.isfinite(actions).all(axis=-1)
     if bad.any():
