@@ -222,13 +222,15 @@ def test_serial_and_parallel_paths_are_bit_identical(dtype):
         pos, spd, dens, side, act = part._coerce(*random_case(rng, N, n), None, False)
         coords = part._tile_coords(n, side / n, dtype)
         for flags in ((False, False), (True, True)):
-            la = np.empty((n, n), dtype=np.int32)
-            lb = np.empty((n, n), dtype=np.int32)
-            a = part._core_serial(pos, spd, dens, side / n, *coords, act, *flags, True, la)
-            b = part._core_parallel(pos, spd, dens, side / n, *coords, act, *flags, True, lb)
-            assert la.tobytes() == lb.tobytes(), (N, n, flags)
-            for x, y in zip(a, b):
-                assert np.asarray(x).tobytes() == np.asarray(y).tobytes(), (N, n, flags)
+            la, lb, lc = (np.empty((n, n), dtype=np.int32) for _ in range(3))
+            a = part._core_serial(pos, spd, dens, side / n, *coords, act, *flags, True, la, True)
+            b = part._core_parallel(pos, spd, dens, side / n, *coords, act, *flags, True, lb, True)
+            # Without the density check (CoverageSim's own ψ): the same bits.
+            c = part._core_serial(pos, spd, dens, side / n, *coords, act, *flags, True, lc, False)
+            assert la.tobytes() == lb.tobytes() == lc.tobytes(), (N, n, flags)
+            for x, y, z in zip(a, b, c):
+                assert (np.asarray(x).tobytes() == np.asarray(y).tobytes()
+                        == np.asarray(z).tobytes()), (N, n, flags)
     assert part._uses_parallel(512) == (numba.get_num_threads() > 1)
     assert not part._uses_parallel(400)
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+import tocc_env
 from tocc_env import Scenario, scenarios
 from tocc_env.paths import CirclePath, LinearPath, WaypointPath
 from tocc_env.risk import RiskField, RiskObject, grid_batch
@@ -183,3 +184,19 @@ def test_sampling_follows_the_density():
     box = (np.abs(ax - 20) < 10)[None, :] & (np.abs(ax - 70) < 10)[:, None]
     assert inside == pytest.approx(grid[box].sum() / grid.sum(), abs=0.01)
     assert field.component_masses(0.0).sum() == pytest.approx(grid.sum() * field.cell_area, rel=1e-4)
+
+
+def test_risk_field_refuses_a_density_that_could_overflow():
+    # The env's compiled step relies on ψ being finite and non-negative without checking it.
+    still = LinearPath((50.0, 50.0), (0.0, 0.0))
+    with pytest.raises(ValueError, match="plus the objects' amplitudes"):
+        RiskField(100.0, 10, 1.0, (RiskObject(1e308, 5.0, still), RiskObject(1e308, 5.0, still)))
+    with pytest.raises(ValueError, match="plus the objects' amplitudes"):
+        RiskField(100.0, 10, -1.0, ())
+    with pytest.raises(ValueError, match="sigma is too small"):
+        RiskField(100.0, 10, 0.1, (RiskObject(1.0, 1e-160, still),))
+    huge = scenarios.paper(objects=[{"amplitude": 1e308, "sigma": 5.0,
+                                     "path": {"kind": "linear", "start": [50, 50],
+                                              "velocity": [0, 0]}}] * 2)
+    with pytest.raises(ValueError, match="so that ψ stays finite"):
+        tocc_env.parallel_env(huge).reset(seed=0)

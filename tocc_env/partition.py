@@ -418,13 +418,13 @@ def _widened_impl(t, buf, cnt):
 
 @njit(cache=True)
 def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, nsb, do_marg,
-           do_mt, labels, adj, acc, touched, tlist, tbuf, fbuf, lab, cands, lbuf, tsum):
+           do_mt, check, labels, adj, acc, touched, tlist, tbuf, fbuf, lab, cands, lbuf, tsum):
     """Label and integrate one tile row of the grid into this chunk's own sums.
 
     Cells are labelled in the dtype of ``rob``, ``lco`` and ``tbuf``, and summed in float64 (with
     the coordinates ``co``, the same array as ``lco`` when labelling in float64). Returns the
-    number of robots touched (listed in ``tlist`` in first-touch order) and whether a density
-    value was negative or not finite. Hot loops take no slices (a slice is a view with atomic
+    number of robots touched (listed in ``tlist`` in first-touch order) and, with ``check``,
+    whether a density value was negative or not finite. Hot loops take no slices (a slice is a view with atomic
     reference counting) and index with unsigned integers (a signed index costs numba's
     negative-index wraparound test on every access).
     """
@@ -463,17 +463,24 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
         v = 1 if tw == _TILE else 2
         cxt = co[tx0 // _TILE, 0]
         cyt = co[c, v]
-        # Copied and checked in one pass (a second pass over dt costs more than the compares).
-        good = 0
-        for r in range(th):
-            row = _U(r * tw)
-            cell = _U((r0 + r) * n + tx0)
-            for k in range(_U(tw)):
-                x = dflat[cell + k]
-                dt[row + k] = x
-                good += 1 if x >= 0.0 and x <= _FMAX else 0
         cnt = th * tw
-        bad |= good != cnt
+        if check:
+            # Copied and checked in one pass (a second pass over dt costs more than the compares).
+            good = 0
+            for r in range(th):
+                row = _U(r * tw)
+                cell = _U((r0 + r) * n + tx0)
+                for k in range(_U(tw)):
+                    x = dflat[cell + k]
+                    dt[row + k] = x
+                    good += 1 if x >= 0.0 and x <= _FMAX else 0
+            bad |= good != cnt
+        else:
+            for r in range(th):
+                row = _U(r * tw)
+                cell = _U((r0 + r) * n + tx0)
+                for k in range(_U(tw)):
+                    dt[row + k] = dflat[cell + k]
         _label(cand, nc, rob, lco[tx0 // _TILE, 0], lco[c, v], cnt, best, second, lab, do_marg)
         no = nc   # owners among the candidates, in ascending order like them
         if nc >= _SCAN_NC:
@@ -711,10 +718,11 @@ def _setup(positions, speeds, density, h, lco, active, do_marg):
 # The cores write the labels into the caller's (n, n) int32 array, so that a batch can hand each
 # env its slice of the batch's output instead of copying. Tile coordinates come twice: float64
 # (co) for the sums, and in the labelling precision (lco: the same array for float64), whose
-# dtype selects it; numba compiles one specialisation per dtype.
+# dtype selects it; numba compiles one specialisation per dtype. ``check``: whether to verify that
+# the density is finite and non-negative (a caller whose ψ is so by construction skips it).
 @njit(cache=True)
 def _core_serial(positions, speeds, density, h, co, lco, active, do_marg, do_mt, want_pairs,
-                 labels):
+                 labels, check):
     (code, px, py, w, rob, act, centres, nsb, sb_ptr, sb_list, adj, acc, touched, tlist, nts,
      bads) = _setup(positions, speeds, density, h, lco, active, do_marg)
     if code != _OK:
@@ -722,26 +730,26 @@ def _core_serial(positions, speeds, density, h, co, lco, active, do_marg, do_mt,
     tbuf, fbuf, lab, cand, lbuf, tsum = _scratch(positions.shape[0], lco)
     for c in range(nts.shape[0]):
         nts[c], bads[c] = _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr,
-                                 sb_list, nsb, do_marg, do_mt, labels, adj, acc[c], touched[c],
-                                 tlist[c], tbuf, fbuf, lab, cand, lbuf, tsum)
+                                 sb_list, nsb, do_marg, do_mt, check, labels, adj, acc[c],
+                                 touched[c], tlist[c], tbuf, fbuf, lab, cand, lbuf, tsum)
     return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
 @njit(cache=True)
 def _own_chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, nsb, do_marg,
-               do_mt, labels, adj, acc, touched, tlist, nts, bads):
+               do_mt, check, labels, adj, acc, touched, tlist, nts, bads):
     """:func:`_chunk` with scratch of its own, for one parallel task."""
     tbuf, fbuf, lab, cand, lbuf, tsum = _scratch(px.shape[0], lco)
     nts[c], bads[c] = _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list,
-                             nsb, do_marg, do_mt, labels, adj, acc[c], touched[c], tlist[c],
-                             tbuf, fbuf, lab, cand, lbuf, tsum)
+                             nsb, do_marg, do_mt, check, labels, adj, acc[c], touched[c],
+                             tlist[c], tbuf, fbuf, lab, cand, lbuf, tsum)
 
 
 # The parallel drivers keep their prange bodies to one call, with the index cast: numba types a
 # prange index as int64 in one pass and uint64 in another, and would compile the callee twice.
 @njit(cache=True, parallel=True)
 def _core_parallel(positions, speeds, density, h, co, lco, active, do_marg, do_mt, want_pairs,
-                   labels):
+                   labels, check):
     (code, px, py, w, rob, act, centres, nsb, sb_ptr, sb_list, adj, acc, touched, tlist, nts,
      bads) = _setup(positions, speeds, density, h, lco, active, do_marg)
     if code != _OK:
@@ -750,7 +758,7 @@ def _core_parallel(positions, speeds, density, h, co, lco, active, do_marg, do_m
     # threads' interleaving cannot change any output.
     for c in prange(nts.shape[0]):
         _own_chunk(np.int64(c), px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list,
-                   nsb, do_marg, do_mt, labels, adj, acc, touched, tlist, nts, bads)
+                   nsb, do_marg, do_mt, check, labels, adj, acc, touched, tlist, nts, bads)
     return _finish(px, py, act, labels, adj, acc, tlist, nts, bads, h * h, want_pairs)
 
 
@@ -765,7 +773,7 @@ def _batch_parallel(positions, speeds, densities, h, co, lco, active, do_marg, w
         # Without ``want_labels``, ``labels`` is empty and each env labels into scratch.
         lab = labels[e] if want_labels else np.empty((n, n), dtype=np.int32)
         code, sums, cen, adj, _ = _core_serial(positions[e], speeds[e], densities[e], h, co, lco,
-                                               active[e], do_marg, off, off, lab)
+                                               active[e], do_marg, off, off, lab, not off)
         codes[e] = code
         mass[e] = sums[0]
         cost[e] = sums[1]
@@ -917,7 +925,7 @@ def partition(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, si
     core = _core_parallel if _uses_parallel(n) else _core_serial
     labels = np.empty((n, n), dtype=np.int32)
     code, sums, cen, adj, pairs = core(pos, spd, dens, h, *_tile_coords(n, h, dtype), act,
-                                       bool(marginal), bool(mean_time), True, labels)
+                                       bool(marginal), bool(mean_time), True, labels, True)
     if code:
         raise ValueError(_message(code))
     return CellStats(sums[0], cen, sums[1], pairs, adj, labels, sums[2] if marginal else None,

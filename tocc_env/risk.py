@@ -97,6 +97,9 @@ def _separable_grids(axis, centers, amplitudes, inv_two_sigma2, counts, bases, o
                         out[e])
 
 
+_FMAX = float(np.finfo(np.float64).max)
+
+
 def _normal_cdf(z: float) -> float:
     return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
 
@@ -113,7 +116,16 @@ class RiskField:
         self.cell_area = h * h
         self.axis = (np.arange(self.resolution) + 0.5) * h
         self._amplitudes = np.array([o.amplitude for o in self.objects], dtype=float)
-        self._inv_two_sigma2 = np.array([0.5 / (o.sigma * o.sigma) for o in self.objects], dtype=float)
+        with np.errstate(divide="ignore", over="ignore"):
+            self._inv_two_sigma2 = 0.5 / np.square([o.sigma for o in self.objects], dtype=float)
+        # ψ is then finite and non-negative everywhere (every term is between 0 and its
+        # amplitude), which the env's compiled step relies on instead of checking the grid.
+        peak = self.base_risk + sum(o.amplitude for o in self.objects)   # floats: inf, no warning
+        if not 0.0 <= self.base_risk <= peak <= _FMAX / 2:
+            raise ValueError(f"base_risk ({self.base_risk}) plus the objects' amplitudes must be a "
+                             f"non-negative number below {_FMAX / 2:.3g}, so that ψ stays finite")
+        if not np.isfinite(self._inv_two_sigma2).all():
+            raise ValueError("object sigma is too small: 1/(2·sigma²) overflows")
 
     def centers(self, t: float) -> np.ndarray:
         """(M, 2) object centres m_j(t)."""

@@ -67,10 +67,11 @@ def _refresh(axis, centers, amplitudes, inv_two_sigma2, base, density, positions
     :func:`~tocc_env.partition.partition` and :class:`~tocc_env.observation.ObservationLayout`
     in one call. For a few robots, entering compiled code four times cost a fifth of a step.
     ``off`` and ``on`` are False and True: as literals, they would make numba compile the
-    partition kernel a second time, specialised on the constants."""
+    partition kernel a second time, specialised on the constants. The kernel does not check ψ:
+    a :class:`~tocc_env.risk.RiskField` makes it finite and non-negative."""
     _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, density)
     code, sums, cen, adj, pairs = _core_serial(positions, speeds, density, h, co, co, active,
-                                               do_marg, off, on, labels)
+                                               do_marg, off, on, labels, off)
     time_cost, rms = _team_summary(sums[1], sums[0])
     if code == 0:
         _fill(obs, positions, speeds, side, elapsed, cen, prev, period, sums[0], sums[1], adj,
