@@ -48,7 +48,7 @@ def test_step_matches_partition_and_observations(reward, patch):
 
 
 def test_two_core_grid_steps_like_one_core():
-    """Grids from 500² partition on both cores through the unfused path: the same bits."""
+    """Grids from 500² partition on both cores inside the fused call: the same bits as one."""
     if numba.get_num_threads() < 2:
         pytest.skip("needs two numba threads")
     sc = scenarios.paper(resolution=500)

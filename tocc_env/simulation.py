@@ -24,11 +24,11 @@ from tocc_env.observation import ObservationLayout, _fill
 from tocc_env.partition import (
     _ALL_ACTIVE,
     CellStats,
+    _core_parallel,
     _core_serial,
     _message,
     _tile_coords,
     _uses_parallel,
-    partition,
 )
 from tocc_env.risk import _separable_grid
 from tocc_env.scenario import Scenario
@@ -57,21 +57,27 @@ def _summaries(cost, mass, time_cost, rms):
 
 
 # Not cached: numba's cache would not see edits to the functions it calls, which live in other
-# modules (a stale copy of an old kernel would run). Compiling it costs about a second, once per
-# process.
+# modules (a stale copy of an old kernel would run), and a cached function that calls a parallel
+# one crashes when loaded from the cache (numba issue 8578). Compiling it costs about a second,
+# once per process.
 @njit
 def _refresh(axis, centers, amplitudes, inv_two_sigma2, base, density, positions, speeds, h, co,
-             active, do_marg, off, on, labels, obs, side, elapsed, prev, period, dispatched, k):
-    """One world's ψ on the grid, its partition on one core, H_t and the fixed observation
-    entries: the compiled pieces of :class:`~tocc_env.risk.RiskField`,
+             active, do_marg, parallel, off, on, labels, obs, side, elapsed, prev, period,
+             dispatched, k):
+    """One world's ψ on the grid, its partition (on both cores if ``parallel``), H_t and the
+    fixed observation entries: the compiled pieces of :class:`~tocc_env.risk.RiskField`,
     :func:`~tocc_env.partition.partition` and :class:`~tocc_env.observation.ObservationLayout`
     in one call. For a few robots, entering compiled code four times cost a fifth of a step.
     ``off`` and ``on`` are False and True: as literals, they would make numba compile the
     partition kernel a second time, specialised on the constants. The kernel does not check ψ:
     a :class:`~tocc_env.risk.RiskField` makes it finite and non-negative."""
     _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, density)
-    code, sums, cen, adj, pairs = _core_serial(positions, speeds, density, h, co, co, active,
-                                               do_marg, off, on, labels, off)
+    if parallel:
+        code, sums, cen, adj, pairs = _core_parallel(positions, speeds, density, h, co, co,
+                                                     active, do_marg, off, on, labels, off)
+    else:
+        code, sums, cen, adj, pairs = _core_serial(positions, speeds, density, h, co, co, active,
+                                                   do_marg, off, on, labels, off)
     time_cost, rms = _team_summary(sums[1], sums[0])
     if code == 0:
         _fill(obs, positions, speeds, side, elapsed, cen, prev, period, sums[0], sums[1], adj,
@@ -182,22 +188,13 @@ class CoverageSim:
         h, co, parallel = self._grid
         active = self._covering()
         marginal = self.reward == "marginal"
-        if parallel:
-            # Both cores: numba cannot cache a compiled call into a parallel function (numba
-            # issue 8578), and for a grid this large the calls from Python cost nothing.
-            risk.grid(self.time, out=self.density)
-            self.stats = partition(self.positions, self._speeds, self.density, sc.side,
-                                   active=active, marginal=marginal)
-            self.time_cost, self.rms_response_time = coverage_summary(self.stats.cost,
-                                                                      self.stats.mass)
-            return self.observations()
         labels = np.empty(self.density.shape, dtype=np.int32)
         obs = np.empty((self.n, layout.size), dtype=np.float32)
         code, sums, cen, adj, pairs, self.time_cost, self.rms_response_time = _refresh(
             *risk.grid_arguments(self.time), self.density, self.positions, self._speeds, h, co,
-            _ALL_ACTIVE if active is None else active, marginal, False, True, labels, obs, sc.side,
-            self.time / sc.horizon, self._prev_centroids, sc.step_period, self.dispatched,
-            layout.n_neighbors)
+            _ALL_ACTIVE if active is None else active, marginal, parallel, False, True, labels, obs,
+            sc.side, self.time / sc.horizon, self._prev_centroids, sc.step_period,
+            self.dispatched, layout.n_neighbors)
         if code:
             raise ValueError(_message(code))
         self.stats = CellStats(sums[0], cen, sums[1], pairs, adj, labels,
