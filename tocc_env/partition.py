@@ -464,23 +464,18 @@ def _chunk(c, px, py, w, rob, act, centres, co, lco, density, sb_ptr, sb_list, n
         cxt = co[tx0 // _TILE, 0]
         cyt = co[c, v]
         cnt = th * tw
-        if check:
-            # Copied and checked in one pass (a second pass over dt costs more than the compares).
-            good = 0
-            for r in range(th):
-                row = _U(r * tw)
-                cell = _U((r0 + r) * n + tx0)
-                for k in range(_U(tw)):
-                    x = dflat[cell + k]
-                    dt[row + k] = x
+        # Copied and checked in one pass (a second pass over dt costs more than the compares);
+        # LLVM hoists the loop-invariant ``check`` out, so an unchecked copy pays nothing for it.
+        good = 0
+        for r in range(th):
+            row = _U(r * tw)
+            cell = _U((r0 + r) * n + tx0)
+            for k in range(_U(tw)):
+                x = dflat[cell + k]
+                dt[row + k] = x
+                if check:
                     good += 1 if x >= 0.0 and x <= _FMAX else 0
-            bad |= good != cnt
-        else:
-            for r in range(th):
-                row = _U(r * tw)
-                cell = _U((r0 + r) * n + tx0)
-                for k in range(_U(tw)):
-                    dt[row + k] = dflat[cell + k]
+        bad |= check and good != cnt
         _label(cand, nc, rob, lco[tx0 // _TILE, 0], lco[c, v], cnt, best, second, lab, do_marg)
         no = nc   # owners among the candidates, in ascending order like them
         if nc >= _SCAN_NC:
