@@ -203,7 +203,9 @@ def test_dispatched_robot_ignores_its_action_is_flagged_and_leaves_the_partition
                                   speeds=env.scenario.speeds_array,
                                   horizon=env.scenario.horizon)["dispatched"]
         assert flags.tolist() == [float(k == i) for k in range(4)]
-        assert infos[f"robot_{i}"]["dispatched"] and infos[f"robot_{i}"]["accident"] == record
+        assert infos[f"robot_{i}"]["dispatched"] and infos[f"robot_{i}"]["accident_id"] == 0
+        assert env.accident_log[infos[f"robot_{i}"]["accident_id"]] == record
+        assert all(infos[a]["accident_id"] == -1 for a in env.possible_agents if a != f"robot_{i}")
         assert env.state()[6 * 4 + i] == 1.0
         st = env.sim.stats
         ref = partition(env.positions, env.scenario.speeds_array, env.sim.density, 100.0,
@@ -227,9 +229,9 @@ def test_resolved_accidents_are_in_the_infos_of_their_step():
     seen = []
     while not env.accident_log[0].resolved:
         *_, infos = env.step(_zero(env))
-        seen.append(infos["robot_0"]["accidents"])
-    assert all(s == () for s in seen[:-1]) and seen[-1] == (env.accident_log[0],)
-    assert seen[-1][0].robot == record.robot
+        seen.append(infos["robot_0"]["accidents_reached"])
+    assert all(s == 0 for s in seen[:-1]) and seen[-1] == 1
+    assert env.accident_log[0].robot == record.robot
 
 
 def test_dispatch_in_partition_keeps_the_robot_in():
@@ -253,12 +255,15 @@ def test_gymnasium_info_carries_accidents():
     env = gymnasium.make("tocc_env/Coverage-v0", scenario="paper", accident_rate=1.0, dt=0.05,
                          resolution=40, horizon=20.0)
     env.reset(seed=0)
-    reached = []
+    reached = 0
     for _ in range(400):
         *_, info = env.step(np.zeros((4, 2), np.float32))
-        reached += info["accidents"]
-    assert info["dispatched"].dtype == bool
-    assert reached and all(a.resolved for a in reached)
+        reached += info["accidents_reached"]
+        answering = info["accident_id"][info["dispatched"]]
+        assert all(env.unwrapped.accident_log[k].robot is not None for k in answering)
+    assert info["dispatched"].dtype == bool and info["accident_id"].dtype == np.int64
+    log = env.unwrapped.accident_log
+    assert reached > 0 and reached == sum(a.resolved for a in log)
 
 
 # ---- API, pickling, errors ----------------------------------------------------------------------

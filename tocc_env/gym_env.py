@@ -45,9 +45,12 @@ class CoverageEnv(SimShell, gym.Env):
 
     ## Info
     ``time_cost`` (H_t), ``rms_response_time`` (sqrt(H_t/M)), per robot ``mass`` (N,),
-    ``centroid`` (N, 2), ``cost`` (N,), ``dispatched`` (N,), and ``accidents``: the
-    :class:`~tocc_env.incidents.Accident` records reached during the last step (phase 2, with
-    the scenario field ``accident_rate`` > 0; see the ParallelEnv's docs).
+    ``centroid`` (N, 2), ``cost`` (N,), ``dispatched`` (N,), ``accident_id`` (N,) int64 (the
+    index in ``env.unwrapped.accident_log`` of the accident each robot answers, −1 while it
+    covers) and ``accidents_reached`` (how many accidents robots reached during the last step;
+    phase 2, with the scenario field ``accident_rate`` > 0; see the ParallelEnv's docs). Numbers
+    and fixed-shape arrays only, the same keys at every step; the records themselves are in
+    ``env.unwrapped.accident_log``.
 
     ## Arguments
     ``gymnasium.make("tocc_env/Coverage-v0", scenario="paper", render_mode=None,
@@ -97,4 +100,5 @@ class CoverageEnv(SimShell, gym.Env):
         st = self.sim.stats
         return {"time_cost": self.sim.time_cost, "rms_response_time": self.sim.rms_response_time,
                 "mass": st.mass.copy(), "centroid": st.centroid.copy(), "cost": st.cost.copy(),
-                "dispatched": self.sim.dispatched.copy(), "accidents": self.sim.resolved}
+                "dispatched": self.sim.dispatched.copy(), "accident_id": self.sim.accident_ids(),
+                "accidents_reached": len(self.sim.resolved)}

@@ -206,6 +206,11 @@ class IncidentManager:
         k = self._job[robot]
         return self.log[k] if k >= 0 else None
 
+    def assignments(self) -> np.ndarray:
+        """(N,) int64: per robot, the index in :attr:`log` of the accident it answers, −1 while
+        it covers (a copy)."""
+        return self._job.copy()
+
     def open_sites(self) -> np.ndarray:
         """(K, 2) sites of the accidents not yet handled: waiting, robot on its way or on site."""
         ks = list(self._queue) + [int(k) for k in self._job if k >= 0]

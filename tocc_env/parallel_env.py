@@ -11,7 +11,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from tocc_env._validation import as_action, check_actions, check_keys, check_positions
-from tocc_env.incidents import Accident, summarize
+from tocc_env.incidents import Accident
 from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
 from tocc_env.scenarios import get as get_preset
@@ -99,8 +99,12 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
 
     ## Info
     ``infos[agent]``: ``mass``, ``centroid``, ``cost`` of its cell, the team's ``time_cost`` H_t
-    and ``rms_response_time`` sqrt(H_t/M), ``dispatched``, ``accident`` (the record the robot is
-    answering, or ``None``) and ``accidents`` (the records reached during the last step).
+    and ``rms_response_time`` sqrt(H_t/M), ``dispatched``, ``accident_id`` (the index in
+    ``env.accident_log`` of the accident the robot answers, −1 while it covers) and
+    ``accidents_reached`` (how many accidents robots reached during the last step). Only numbers
+    and fixed-shape arrays, with the same keys, shapes and dtypes from reset to the horizon, so
+    that clients which turn infos into arrays (TorchRL's ``PettingZooWrapper``, BenchMARL) can
+    read them; the :class:`~tocc_env.incidents.Accident` records are in ``env.accident_log``.
 
     ## Arguments
     ``tocc_env.parallel_env(scenario="paper", render_mode=None, *, reward="team",
@@ -177,21 +181,12 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
             raise RuntimeError("state() called before reset()")
         return self.sim.state()
 
-    @property
-    def accident_log(self) -> list[Accident]:
-        """Accidents of the episode so far, in order of occurrence (phase 2; empty when none)."""
-        return self.sim.accident_log
-
     def add_accident(self, position: tuple[float, float] | np.ndarray) -> Accident:
         """Inject an accident at ``position`` (x, y) in Q now; the robot that gets there first
         starts flying at the next step. Raises ``ValueError`` for a point outside Q."""
         if self.sim.stats is None:
             raise RuntimeError("add_accident() called before reset(): call env.reset() first")
         return self.sim.add_accident(position)
-
-    def accident_summary(self) -> dict[str, float | int]:
-        """``count``, ``resolved``, and the ``mean``, ``p95`` and ``worst`` response time, s."""
-        return summarize(self.accident_log)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _agent_index(self, agent: str, where: str) -> int:

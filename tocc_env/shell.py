@@ -1,10 +1,12 @@
 """What the PettingZoo and Gymnasium shells share around a :class:`CoverageSim`: rendering,
-closing, and the public view of the state (``scenario``, ``positions``, ``time``)."""
+closing, and the public view of the state (``scenario``, ``positions``, ``time``, the accident
+log)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from tocc_env.incidents import Accident, summarize
 from tocc_env.scenario import Scenario
 from tocc_env.simulation import CoverageSim
 
@@ -48,3 +50,12 @@ class SimShell:
     def time(self) -> float:
         """Simulated time of the current state, s."""
         return self.sim.time
+
+    @property
+    def accident_log(self) -> list[Accident]:
+        """Accidents of the episode so far, in order of occurrence (phase 2; empty when none)."""
+        return self.sim.accident_log
+
+    def accident_summary(self) -> dict[str, float | int]:
+        """``count``, ``resolved``, and the ``mean``, ``p95`` and ``worst`` response time, s."""
+        return summarize(self.accident_log)

@@ -254,18 +254,27 @@ class CoverageSim:
 
     def robot_infos(self) -> list[dict[str, Any]]:
         """Per robot: its cell's ``mass``, ``centroid``, ``cost``; the team's ``time_cost`` and
-        ``rms_response_time``; ``dispatched``, the ``accident`` it answers and the ``accidents``
-        reached during the last step. Built in one pass: it runs at every env step."""
+        ``rms_response_time``; ``dispatched``, ``accident_id`` (the index in :attr:`accident_log`
+        of the accident it answers, −1 while it covers) and ``accidents_reached`` (how many
+        accidents robots reached during the last step). Numbers and fixed-shape arrays only, the
+        same keys at every step, so that clients which turn infos into arrays (TorchRL) can.
+        Built in one pass: it runs at every env step."""
         st = self.stats
         mass, cost = st.mass.tolist(), st.cost.tolist()
         centroids = st.centroid.copy()
         dispatched = self.dispatched.tolist()
-        incidents = self.incidents
+        ids = self.accident_ids().tolist()
+        reached = len(self.resolved)
         return [{"mass": mass[i], "centroid": centroids[i], "cost": cost[i],
                  "time_cost": self.time_cost, "rms_response_time": self.rms_response_time,
-                 "dispatched": dispatched[i],
-                 "accident": None if incidents is None else incidents.assignment(i),
-                 "accidents": self.resolved} for i in range(self.n)]
+                 "dispatched": dispatched[i], "accident_id": ids[i],
+                 "accidents_reached": reached} for i in range(self.n)]
+
+    def accident_ids(self) -> np.ndarray:
+        """(N,) int64: per robot, the index in :attr:`accident_log` of the accident it answers,
+        −1 while it covers."""
+        return (np.full(self.n, -1, dtype=np.int64) if self.incidents is None
+                else self.incidents.assignments())
 
     def frame(self, size: int = 512) -> np.ndarray:
         """An RGB picture of the current state (risk field, cells, robots, objects)."""

@@ -136,8 +136,11 @@ class BatchedCoverageSim:
         self._patches = np.zeros((b, n, risk_patch * risk_patch), dtype=np.float32)
         self.dispatched = np.zeros((b, n), dtype=bool)
         self.dispatched.flags.writeable = False
-        self.accidents = np.empty(b, dtype=object)   # accidents reached in the last step: none
-        self.accidents.fill(())
+        # Phase 1 only: no robot answers an accident, none is reached.
+        self.accident_ids = np.full((b, n), -1, dtype=np.int64)
+        self.accident_ids.flags.writeable = False
+        self.accidents_reached = np.zeros(b, dtype=np.int64)
+        self.accidents_reached.flags.writeable = False
         self._all = np.arange(b)
         self._started = np.zeros(b, dtype=bool)
 
@@ -346,11 +349,12 @@ class CoverageSimLoop:
         return np.stack([sim.dispatched for sim in self.sims])
 
     @property
-    def accidents(self) -> np.ndarray:
-        out = np.empty(self.num_worlds, dtype=object)
-        for b, sim in enumerate(self.sims):
-            out[b] = sim.resolved
-        return out
+    def accident_ids(self) -> np.ndarray:
+        return np.stack([sim.accident_ids() for sim in self.sims])
+
+    @property
+    def accidents_reached(self) -> np.ndarray:
+        return np.array([len(sim.resolved) for sim in self.sims], dtype=np.int64)
 
 
 Worlds = BatchedCoverageSim | CoverageSimLoop
@@ -417,7 +421,10 @@ class CoverageVectorEnv(VectorEnv):
     ## Info
     Gymnasium's vector form, an array over envs plus a mask ``"_key"`` per key: ``time_cost``
     (B,), ``rms_response_time`` (B,), ``mass`` (B, N), ``centroid`` (B, N, 2), ``cost`` (B, N),
-    ``dispatched`` (B, N), ``accidents`` (B,) (tuples of the accidents reached in the step).
+    ``dispatched`` (B, N), ``accident_id`` (B, N) int64 (the index in env b's accident log of the
+    accident each robot answers, ``env.sim.world(b).accident_log``; −1 while it covers) and
+    ``accidents_reached`` (B,) int64 (how many accidents robots reached in the step): numbers and
+    fixed-shape arrays only.
 
     ## Arguments
     ``gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=B, scenario="paper",
@@ -569,7 +576,8 @@ class CoverageVectorEnv(VectorEnv):
         sim = self.sim
         values = {"time_cost": sim.time_cost, "rms_response_time": sim.rms_response_time,
                   "mass": sim.mass, "centroid": sim.centroid, "cost": sim.cost,
-                  "dispatched": sim.dispatched, "accidents": sim.accidents}
+                  "dispatched": sim.dispatched, "accident_id": sim.accident_ids,
+                  "accidents_reached": sim.accidents_reached}
         out: dict[str, Any] = {}
         for key, value in values.items():
             out[key] = value.copy()
