@@ -289,12 +289,8 @@ class CoverageSim:
     def state(self) -> np.ndarray:
         """Global state for centralized critics: see :meth:`state_size`."""
         sc, st = self.scenario, self.stats
-        mass = st.mass / st.total_mass if st.total_mass > 0 else np.zeros(self.n)
-        return np.concatenate([
-            (self.positions / sc.side).ravel(), self._speeds / self._speeds.max(),
-            ((st.centroid - self.positions) / sc.side).ravel(), mass,
-            self.dispatched.astype(float), [self.time / sc.horizon],
-        ]).astype(np.float32)
+        return team_state(self.positions, self._speeds, st.centroid, st.mass, self.dispatched,
+                          np.asarray(self.time / sc.horizon), sc.side)
 
     def state_size(self) -> int:
         """positions (2N) + speed ratios (N) + centroid offsets (2N) + mass shares (N) +
@@ -350,6 +346,20 @@ def coverage_summary(cost: np.ndarray, mass: np.ndarray
     rms = np.empty(cost.shape[0])
     _summaries(cost, mass, time_cost, rms)
     return time_cost, rms
+
+
+def team_state(positions: np.ndarray, speeds: np.ndarray, centroid: np.ndarray, mass: np.ndarray,
+               dispatched: np.ndarray, elapsed: np.ndarray, side: float) -> np.ndarray:
+    """:meth:`CoverageSim.state` (float32) of one team, positions (N, 2) and elapsed fraction
+    ``()``, or of B teams, (B, N, 2) and (B,) -> (B, 7N + 1); the same bits either way."""
+    lead = positions.shape[:-2]
+    total = mass.sum(axis=-1, keepdims=True)
+    shares = np.divide(mass, total, out=np.zeros_like(mass), where=total > 0)
+    return np.concatenate([
+        (positions / side).reshape(*lead, -1), speeds / speeds.max(axis=-1, keepdims=True),
+        ((centroid - positions) / side).reshape(*lead, -1), shares,
+        dispatched.astype(float), elapsed[..., None],
+    ], axis=-1).astype(np.float32)
 
 
 def reward_values(reward: str, scale: float, time_cost: float | np.ndarray, cost: np.ndarray,

@@ -33,7 +33,14 @@ from tocc_env.partition import partition_batch
 from tocc_env.risk import grid_batch
 from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
-from tocc_env.simulation import CoverageSim, configure, coverage_summary, draw_world, reward_values
+from tocc_env.simulation import (
+    CoverageSim,
+    configure,
+    coverage_summary,
+    draw_world,
+    reward_values,
+    team_state,
+)
 
 __all__ = ["BatchedCoverageSim", "CoverageSimLoop", "CoverageVectorEnv", "coverage_worlds"]
 
@@ -265,6 +272,11 @@ class BatchedCoverageSim:
         return reward_values(self.reward, self.reward_scale, self.time_cost, self.cost,
                              self.marginal)
 
+    def state(self) -> np.ndarray:
+        """(B, S) float32: each world's ``CoverageSim.state()``, computed for all at once."""
+        return team_state(self.positions, self.speeds, self.centroid, self.mass, self.dispatched,
+                          self.time / self.horizon, self.side)
+
     def world(self, b: int) -> CoverageSim:
         """World ``b`` as a :class:`~tocc_env.simulation.CoverageSim` in the same state.
 
@@ -316,6 +328,9 @@ class CoverageSimLoop:
         for b, sim in enumerate(self.sims):
             self.obs[b], rewards[b], truncated[b] = sim.step(actions[b])
         return self.obs, rewards, truncated
+
+    def state(self) -> np.ndarray:
+        return np.stack([sim.state() for sim in self.sims])
 
     def world(self, b: int) -> CoverageSim:
         return self.sims[b]
@@ -495,9 +510,10 @@ class CoverageVectorEnv(VectorEnv):
         if opts:
             warnings.warn(f"ignoring unknown reset options {sorted(opts)}; supported: "
                           f"['positions', 'reset_mask']", stacklevel=2)
-        for b in idx:
-            if seeds[b] is not None:
-                self._rngs[b] = seeding.np_random(seeds[b])[0]
+        # Every new generator first: a bad seed must leave every env's generator as it was.
+        fresh = {b: seeding.np_random(seeds[b])[0] for b in idx if seeds[b] is not None}
+        for b, rng in fresh.items():
+            self._rngs[b] = rng
         self.sim.reset(self._rngs, mask, positions)
         self._ended[idx] = False
         self._started = True
@@ -559,7 +575,11 @@ class CoverageVectorEnv(VectorEnv):
         if positions is None:
             return None
         sc, count, n = self.sim.scenario, self.num_envs, self.sim.n
-        p = np.asarray(positions, dtype=float)
+        try:
+            p = np.asarray(positions, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"options['positions'] must be an array of numbers, got "
+                            f"{positions!r}") from None
         if p.shape == (n, 2):
             return np.broadcast_to(check_positions(p, sc), (count, n, 2))
         if p.shape != (count, n, 2):
