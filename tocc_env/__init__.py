@@ -19,7 +19,7 @@ import gymnasium
 from tocc_env import metrics, scenarios
 from tocc_env.gym_env import CoverageEnv
 from tocc_env.observation import ObservationLayout
-from tocc_env.parallel_env import TOCCParallelEnv
+from tocc_env.parallel_env import TOCCParallelEnv, aec_env
 from tocc_env.risk import RiskObject
 from tocc_env.scenario import Scenario
 from tocc_env.scenarios import RandomizedFamily
@@ -40,8 +40,7 @@ def parallel_env(scenario: str | Scenario | RandomizedFamily = "paper",
 def env(scenario: str | Scenario | RandomizedFamily = "paper", render_mode: str | None = None,
         **overrides: Any):
     """The same env in PettingZoo's AEC form (agents act one after the other)."""
-    from pettingzoo.utils.conversions import parallel_to_aec
-    return parallel_to_aec(parallel_env(scenario, render_mode, **overrides))
+    return aec_env(parallel_env(scenario, render_mode, **overrides))
 
 
 if "tocc_env/Coverage-v0" not in gymnasium.registry:

@@ -80,14 +80,17 @@ class CoverageEnv(SimShell, gym.Env):
         self._started = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        start = reset_positions(options, self.sim)   # first: a refused reset changes nothing
         super().reset(seed=seed)
-        obs = self.sim.reset(self.np_random, reset_positions(options, self.sim))
+        obs = self.sim.reset(self.np_random, start)
         self._started = True
         return obs, self._info()
 
     def step(self, action):
         if not self._started:
-            raise RuntimeError("step() called before reset(): call env.reset() first")
+            if self.sim.stats is None:
+                raise RuntimeError("step() called before reset(): call env.reset() first")
+            raise RuntimeError("the episode is over (truncated at the horizon): call env.reset()")
         a = check_actions(as_action(action, "the team", (self.sim.n, 2)), self._names, self._bound)
         obs, rewards, truncated = self.sim.step(a)
         if truncated:

@@ -8,7 +8,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from tocc_env._validation import as_action, check_actions, check_keys, check_positions
 from tocc_env.incidents import Accident
@@ -37,6 +39,9 @@ def resolve_scenario(scenario: str | Scenario | RandomizedFamily, overrides: dic
 def reset_positions(options: dict | None, sim: CoverageSim) -> np.ndarray | None:
     """Start positions from ``options={"positions": (N, 2)}``; other keys are ignored with a warning
     (PettingZoo's API test passes arbitrary ones)."""
+    if options is not None and not isinstance(options, dict):
+        raise TypeError(f"reset options must be a dict such as {{'positions': P}}, got "
+                        f"{type(options).__name__}")
     if not options:
         return None
     unknown = sorted(set(options) - {"positions"})
@@ -152,9 +157,10 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
         return self.action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        start = reset_positions(options, self.sim)   # first: a refused reset changes nothing
         if seed is not None:
             self._np_random, _ = seeding.np_random(seed)
-        obs = self.sim.reset(self._np_random, reset_positions(options, self.sim))
+        obs = self.sim.reset(self._np_random, start)
         self.agents = list(self.possible_agents)
         return self._obs_dict(obs), self._infos()
 
@@ -188,6 +194,12 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
             raise RuntimeError("add_accident() called before reset(): call env.reset() first")
         return self.sim.add_accident(position)
 
+    def check_action(self, agent: str, action: Any) -> np.ndarray:
+        """``agent``'s action as a float (2,) array, or the ``ValueError`` / ``TypeError`` that
+        :meth:`step` would raise for it (the AEC form checks each action as it is given)."""
+        self._agent_index(agent, "check_action")
+        return check_actions(as_action(action, agent, (2,))[None], [agent], self._bound)[0]
+
     # ---- helpers --------------------------------------------------------------------------------
     def _agent_index(self, agent: str, where: str) -> int:
         try:
@@ -219,3 +231,21 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
             for a, i in self._index.items():
                 arr[i] = as_action(actions[a], a, (2,))
         return check_actions(arr, self.possible_agents, self._bound)
+
+
+class _CheckedAEC(parallel_to_aec_wrapper):
+    """PettingZoo's parallel-to-AEC wrapper, checking each live agent's action as it is given.
+
+    The wrapper keeps the actions until the last agent's turn runs the parallel step: a bad one
+    kept from an earlier turn would make that turn fail again at every try, until reset."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if not (self.terminations[agent] or self.truncations[agent]):
+            self.env.check_action(agent, action)
+        super().step(action)
+
+
+def aec_env(env: TOCCParallelEnv) -> AECEnv:
+    """``env`` in PettingZoo's AEC form, order-enforced as ``parallel_to_aec`` gives it."""
+    return OrderEnforcingWrapper(_CheckedAEC(env))
