@@ -1,0 +1,207 @@
+"""A centralized, privileged planner: choose the basin of H_t to settle in, not just descend."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numba
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from baselines._local import LocalController
+from tocc_env.observation import ObservationLayout
+from tocc_env.partition import partition_batch
+from tocc_env.risk import RiskField
+from tocc_env.scenario import Scenario
+
+
+class PlannerController(LocalController):
+    """Receding-horizon choice among local optima of H_t, with the transit cost counted.
+
+    ## Description
+    Every local policy (Lloyd, fixed-time, greedy) settles in the local optimum of H_t nearest
+    its start; better optima are 4–11 % lower on the paper's scenario. This planner looks for
+    them. Every ``replan_period`` seconds it builds candidate *plans* — a target point per robot,
+    flown to at top speed, after which the robot tracks its centroid greedily — and scores each
+    by simulating the team under it over the next ``window`` seconds on a coarse grid of the
+    *known future* density (the scenario's object paths are deterministic):
+
+    - keep going greedily (no targets);
+    - keep the current plan (the targets not reached yet);
+    - for each of the ``lookaheads`` (seconds ahead of now), ``restarts`` local optima of the
+      density then, each found by the generalized Lloyd map p ← C(p) from random positions, as
+      they are and reassigned to the robots by least squared travel time (robots differ in
+      speed, so who goes where matters) and refined by Lloyd again from that assignment. A basin
+      that is good now may not last as the objects move: the later lookahead finds the ones
+      worth flying to.
+
+    The score is the mean H_t over the window, transit included. A new plan is adopted only if
+    it beats the better of "greedy" and "current plan" by ``margin`` (relative), so noise in the
+    model does not make the team zig-zag between basins. Robots move at ‖u_i‖ ≤ v_i always.
+
+    ## Privileged
+    It reads the full density ψ(·, t') of the scenario at present and future times t' (a real
+    team would need a forecast of the objects' motion), and the whole team's positions. Its
+    registered name is ``"planner"``; tables mark it as privileged. Learned agents never read
+    what it reads.
+
+    ## Arguments
+    - ``scenario``: the world, including its objects' paths (read for the future density).
+    - ``replan_period``: s between plans (2 s).
+    - ``restarts``: random-restart local optima per plan and lookahead (10).
+    - ``window``: s of the simulated future a plan is scored over (16 s).
+    - ``lookaheads``: s ahead of now whose densities the restart optima are computed for
+      ((2, 8) s).
+    - ``model_dt``: s, the step of the simulated future (0.25 s).
+    - ``model_resolution``: cells per side of the planning grid (50).
+    - ``margin``: relative improvement a new plan needs (0.01).
+    - ``radius``: m, greedy's slow-down radius (as :class:`~baselines.GreedyCentroidController`),
+      also the distance at which a robot has reached its target.
+    - ``seed``: of the restarts' random starts (reset at every episode: deterministic).
+    - ``layout``: the env's observation layout.
+
+    ## Observations used
+    Own position, top speed, centroid offset, elapsed time and dispatched flag of every robot,
+    plus the scenario's density field and its future (privileged).
+    """
+
+    privileged = True
+
+    def __init__(self, scenario: Scenario, *, replan_period: float = 2.0, restarts: int = 10,
+                 window: float = 16.0, lookaheads: tuple[float, ...] = (2.0, 8.0),
+                 model_dt: float = 0.25,
+                 model_resolution: int = 50, margin: float = 0.01, radius: float = 1.0,
+                 lloyd_iterations: int = 40, seed: int = 0,
+                 layout: ObservationLayout | None = None):
+        for label, value in (("replan_period", replan_period), ("window", window),
+                             ("model_dt", model_dt), ("radius", radius)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{label} must be a positive number, got {value!r}")
+        for label, value in [("margin", margin)] + [("lookaheads", a) for a in lookaheads]:
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{label} must be a number ≥ 0, got {value!r}")
+        for label, value, low in (("restarts", restarts, 0), ("model_resolution", model_resolution, 4),
+                                  ("lloyd_iterations", lloyd_iterations, 1)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{label} must be an integer ≥ {low}, got {value!r}")
+        super().__init__(scenario, name="planner", saturate=True, layout=layout)
+        self.replan_period = float(replan_period)
+        self.restarts = restarts
+        self.window = float(window)
+        self.lookaheads = tuple(float(a) for a in lookaheads)
+        self.model_dt = float(model_dt)
+        self.margin = float(margin)
+        self.radius = float(radius)
+        self.lloyd_iterations = lloyd_iterations
+        self.seed = seed
+        self._field = RiskField(scenario.side, model_resolution, scenario.base_risk,
+                                scenario.objects)
+        self._speeds = scenario.speeds_array
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._targets = np.full((self.scenario.n_robots, 2), np.nan)
+        self._next_plan = -math.inf
+
+    def control(self, local: dict[str, np.ndarray]) -> np.ndarray:
+        p, v = local["position"], local["speed"]
+        t = float(local["elapsed"][0])
+        if t >= self._next_plan - 1e-9:
+            with _one_thread():
+                self._plan(p, t, local["dispatched"] > 0.5)
+            self._next_plan = t + self.replan_period
+        to_target = self._targets - p
+        far = np.hypot(to_target[:, 0], to_target[:, 1])
+        self._targets[far <= self.radius] = np.nan   # reached: track the centroid from now on
+        goal = np.where(np.isnan(self._targets), local["centroid_offset"], to_target)
+        reach = np.maximum(np.hypot(goal[:, 0], goal[:, 1]), self.radius)
+        return goal * (v / reach)[:, None]
+
+    # ---- planning ------------------------------------------------------------------------------
+    def _plan(self, p: np.ndarray, t: float, away: np.ndarray) -> None:
+        n = len(p)
+        candidates = [np.full((n, 2), np.nan), self._targets.copy()]
+        for ahead in self.lookaheads:
+            candidates += self._restart_optima(p, t + ahead)
+        plans = np.stack(candidates)
+        plans[:, away] = np.nan    # robots away at an accident are flown by the env
+        scores = self._simulate(p, plans, t)
+        keep = min(scores[0], scores[1])
+        best = int(np.argmin(scores))
+        if best >= 2 and scores[best] < keep * (1.0 - self.margin):
+            self._targets = plans[best].copy()
+        elif scores[1] > scores[0]:
+            self._targets[:] = np.nan
+
+    def _restart_optima(self, p: np.ndarray, t: float) -> list[np.ndarray]:
+        if self.restarts == 0:
+            return []
+        n, side = len(p), self.scenario.side
+        grid = self._field.grid(t)
+        starts = self._rng.uniform(0.0, side, (self.restarts, n, 2))
+        optima = self._lloyd(starts, grid)
+        # Who goes where: the assignment of robots to the optimum's sites by least squared
+        # travel time, then Lloyd again, since a site's cell depends on its robot's speed.
+        out = []
+        w = 1.0 / (self._speeds * self._speeds)
+        for sites in optima:
+            d2 = ((p[:, None, :] - sites[None, :, :]) ** 2).sum(-1) * w[:, None]
+            rows, cols = linear_sum_assignment(d2)
+            assigned = np.empty_like(sites)
+            assigned[rows] = sites[cols]
+            out.append(assigned)
+        refined = self._lloyd(np.stack(out), grid, self.lloyd_iterations // 2)
+        return list(optima) + list(refined)
+
+    def _lloyd(self, starts: np.ndarray, grid: np.ndarray, iterations: int | None = None
+               ) -> np.ndarray:
+        b = len(starts)
+        dens = np.broadcast_to(grid, (b, *grid.shape))
+        dens = np.ascontiguousarray(dens)
+        speeds = np.broadcast_to(self._speeds, (b, len(self._speeds))).copy()
+        x = starts.copy()
+        for _ in range(iterations or self.lloyd_iterations):
+            x = partition_batch(x, speeds, dens, self.scenario.side).centroid
+        return x
+
+    def _simulate(self, p: np.ndarray, plans: np.ndarray, t: float) -> np.ndarray:
+        """Mean H_t over the window of each plan (B plans), the team flying to the targets at
+        top speed and then tracking its centroids, on the coarse grid of the future density."""
+        b, n = plans.shape[:2]
+        steps = max(1, round(self.window / self.model_dt))
+        dt = self.model_dt
+        x = np.broadcast_to(p, (b, n, 2)).copy()
+        targets = plans.copy()
+        speeds = np.broadcast_to(self._speeds, (b, n)).copy()
+        step_len = (self._speeds * dt)[None, :]
+        dens = np.empty((b, self._field.resolution, self._field.resolution))
+        total = np.zeros(b)
+        for k in range(steps):
+            dens[:] = self._field.grid(t + k * dt)
+            st = partition_batch(x, speeds, dens, self.scenario.side)
+            total += st.time_cost
+            flying = ~np.isnan(targets[..., 0])
+            goal = np.where(flying[..., None], targets, st.centroid) - x
+            dist = np.hypot(goal[..., 0], goal[..., 1])
+            move = np.minimum(dist, step_len)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                x += np.where(dist[..., None] > 0, goal * (move / dist)[..., None], 0.0)
+            targets[flying & (dist <= step_len)] = np.nan
+        return total / steps
+
+
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    """Plan on the calling thread alone: the batched kernel's worker threads stall by whole time
+    slices on a loaded machine (a batch of 26 plans on 50² took 10 ms on two threads against
+    1.3 ms on one, with the benchmark's other worker busy), and the benchmark runs a policy per
+    core already. numba's thread count is per calling thread; it is restored after."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)

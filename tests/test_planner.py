@@ -1,0 +1,73 @@
+"""The privileged planner: it obeys ‖u_i‖ ≤ v_i, escapes a basin greedy is stuck in, is
+deterministic, and refuses bad parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tocc_env
+from baselines import PlannerController, make_policy
+from tocc_env import RiskObject, Scenario
+from tocc_env.paths import LinearPath
+from tocc_env.rollout import run_episode
+
+# Three narrow static peaks; two robots start on the left one, one between the two on the right.
+# Greedy settles there: the lone robot's cell holds both right peaks and its centroid is their
+# midpoint, a local minimum of H_t far above one robot per peak.
+PEAKS = [(20.0, 50.0), (80.0, 20.0), (80.0, 80.0)]
+THREE_PEAKS = Scenario(
+    name="three-peaks", side=100.0, speeds=(10.0, 10.0, 10.0),
+    initial_positions=((15.0, 45.0), (25.0, 55.0), (80.0, 50.0)), base_risk=0.01,
+    objects=tuple(RiskObject(5.0, 6.0, LinearPath(p, (0.0, 0.0))) for p in PEAKS),
+    disturbance=0.0, dt=0.05, horizon=20.0, resolution=50)
+
+
+def test_planner_escapes_the_basin_greedy_settles_in():
+    env = tocc_env.parallel_env(THREE_PEAKS)
+    greedy = run_episode(env, make_policy("greedy", THREE_PEAKS))
+    planner = run_episode(env, make_policy("planner", THREE_PEAKS))
+    assert planner.final_time_cost < 0.3 * greedy.final_time_cost
+    assert planner.mean_time_cost < 0.5 * greedy.mean_time_cost
+    # One robot on each peak at the end.
+    d = np.linalg.norm(planner.positions[-1][:, None] - np.array(PEAKS)[None], axis=-1)
+    assert sorted(d.argmin(axis=1).tolist()) == [0, 1, 2] and d.min(axis=1).max() < 2.0
+
+
+@pytest.mark.parametrize("scenario", [
+    pytest.param(tocc_env.scenarios.paper(dt=0.05, horizon=12.0, resolution=50), id="paper"),
+    pytest.param(tocc_env.scenarios.randomized(10_003, n_robots=9).replace(
+        dt=0.05, horizon=12.0, resolution=50), id="randomized-9"),
+])
+def test_planner_commands_stay_within_top_speed_and_repeat(scenario):
+    env = tocc_env.parallel_env(scenario)
+    policy = make_policy("planner", scenario, replan_period=1.0)
+    assert policy.privileged and policy.name == "planner"
+    runs = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=3)
+        policy.reset()
+        actions_seen = []
+        while env.agents:
+            actions = policy(obs)
+            a = np.stack([actions[k] for k in env.possible_agents])
+            assert np.all(np.linalg.norm(a, axis=1) <= 1.0 + 1e-6)
+            actions_seen.append(a)
+            obs, *_ = env.step(actions)
+        runs.append(np.stack(actions_seen))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    # The env's own record of the commanded velocity agrees: ‖u_i‖ ≤ v_i.
+    episode = run_episode(env, policy, seed=4)
+    speed = np.linalg.norm(episode.velocity, axis=-1)
+    assert np.all(speed <= scenario.speeds_array * (1 + 1e-6))
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"replan_period": 0.0}, "replan_period"), ({"window": float("nan")}, "window"),
+    ({"restarts": -1}, "restarts"), ({"restarts": 2.5}, "restarts"),
+    ({"lookaheads": (2.0, -1.0)}, "lookaheads"), ({"margin": -0.1}, "margin"),
+    ({"model_resolution": 2}, "model_resolution"),
+])
+def test_planner_refuses_bad_parameters(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        PlannerController(THREE_PEAKS, **kwargs)
