@@ -200,3 +200,9 @@ def test_risk_field_refuses_a_density_that_could_overflow():
                                               "velocity": [0, 0]}}] * 2)
     with pytest.raises(ValueError, match="so that ψ stays finite"):
         tocc_env.parallel_env(huge).reset(seed=0)
+
+
+def test_accidents_need_robots_faster_than_the_disturbance():
+    with pytest.raises(ValueError, match="accident_rate > 0 needs every robot faster"):
+        scenarios.paper(accident_rate=0.5, disturbance=8.0)
+    assert scenarios.paper(disturbance=8.0).accident_rate == 0   # phase 1 alone is fine

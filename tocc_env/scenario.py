@@ -111,6 +111,11 @@ class Scenario:
             set_(self, flag, bool(getattr(self, flag)))
         set_(self, "accident_rate", finite_float(self.accident_rate, "accident_rate", minimum=0.0))
         set_(self, "dwell_time", finite_float(self.dwell_time, "dwell_time", minimum=0.0))
+        if self.accident_rate > 0 and self.disturbance >= min(self.speeds):
+            raise ValueError(f"accident_rate > 0 needs every robot faster than the disturbance "
+                             f"(|d| = {self.disturbance} m/s), or a dispatched robot could not be "
+                             f"sure to reach its accident; the slowest top speed is "
+                             f"{min(self.speeds)} m/s: lower disturbance or raise speeds")
         steps = self.horizon / self.step_period
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
             raise ValueError(f"horizon ({self.horizon} s) must be a positive whole number of env steps "
