@@ -16,16 +16,14 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import PPO, SAC
 
+from agents.centroid_velocity import CentroidVelocity
+from agents.checkpoints import ModelLoadError
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.scenario import Scenario
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 CARD_FORMAT = "tocc_env.sb3-policy/1"
-
-
-class ModelLoadError(RuntimeError):
-    """A model file or its card is missing, corrupt, or does not fit the scenario."""
 
 
 class SB3Policy:
@@ -58,8 +56,7 @@ class SB3Policy:
         self.action_repeat = action_repeat
         self.layout = layout
         self._policy = policy
-        self._side = scenario.side
-        self._vmax = float(np.max(scenario.speeds_array))
+        self._centroid_velocity = CentroidVelocity(layout, scenario, self.control_period)
         if normalization is None:
             self._mean, self._std, self._clip = None, None, np.inf
         else:
@@ -67,10 +64,9 @@ class SB3Policy:
             self._std = np.sqrt(np.asarray(normalization["var"], dtype=np.float64)
                                 + float(normalization["epsilon"]))
             self._clip = float(normalization["clip_obs"])
-        self._prev_centroid: np.ndarray | None = None
 
     def reset(self) -> None:
-        self._prev_centroid = None
+        self._centroid_velocity.reset()
 
     def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = list(observations)
@@ -80,15 +76,7 @@ class SB3Policy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (N, 2) float32 for the team's observation block (N, D)."""
-        s = self.layout.slices
-        obs = np.array(obs, dtype=np.float64)
-        centroid = obs[:, s["position"]] + obs[:, s["centroid_offset"]]   # C / side
-        if self._prev_centroid is None or len(self._prev_centroid) != len(obs):
-            obs[:, s["centroid_velocity"]] = 0.0
-        else:
-            obs[:, s["centroid_velocity"]] = ((centroid - self._prev_centroid) * self._side
-                                              / (self.control_period * self._vmax))
-        self._prev_centroid = centroid
+        obs = self._centroid_velocity(obs)
         if self._mean is not None:
             obs = np.clip((obs - self._mean) / self._std, -self._clip, self._clip)
         actions, _ = self._policy.predict(obs.astype(np.float32), deterministic=True)

@@ -25,7 +25,8 @@ class PlannerController(LocalController):
     its start; better optima are 4–11 % lower on the paper's scenario. This planner looks for
     them. Every ``replan_period`` seconds it builds candidate *plans* — a target point per robot,
     flown to at top speed, after which the robot tracks its centroid greedily — and scores each
-    by simulating the team under it over the next ``window`` seconds on a coarse grid of the
+    by simulating the team under it over the next ``window`` seconds (or up to the horizon,
+    whichever is sooner) on a coarse grid of the
     *known future* density (the scenario's object paths are deterministic):
 
     - keep going greedily (no targets);
@@ -171,7 +172,9 @@ class PlannerController(LocalController):
         """Mean H_t over the window of each plan (B plans), the team flying to the targets at
         top speed and then tracking its centroids, on the coarse grid of the future density."""
         b, n = plans.shape[:2]
-        steps = max(1, round(self.window / self.model_dt))
+        # Nothing after the horizon counts: a transit that pays off only later is not worth it.
+        left = min(self.window, self.scenario.horizon - t)
+        steps = max(1, round(left / self.model_dt))
         dt = self.model_dt
         x = np.broadcast_to(p, (b, n, 2)).copy()
         targets = plans.copy()
