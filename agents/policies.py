@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import PPO, SAC
 
-from agents.centroid_velocity import CentroidVelocity
 from agents.checkpoints import ModelLoadError
+from agents.trained_policy import TrainedPolicy
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.scenario import Scenario
@@ -26,7 +26,7 @@ MODELS_DIR = Path(__file__).resolve().parent / "models"
 CARD_FORMAT = "tocc_env.sb3-policy/1"
 
 
-class SB3Policy:
+class SB3Policy(TrainedPolicy):
     """A trained shared SB3 policy acting for every robot from its own local observation.
 
     ## Protocol
@@ -51,12 +51,10 @@ class SB3Policy:
     def __init__(self, policy: Any, scenario: Scenario, *, action_repeat: int,
                  normalization: dict[str, Any] | None, layout: ObservationLayout,
                  name: str = "ppo_shared"):
-        self.name = name
-        self.control_period = action_repeat * scenario.dt
+        super().__init__(scenario, control_period=action_repeat * scenario.dt, layout=layout,
+                         name=name)
         self.action_repeat = action_repeat
-        self.layout = layout
         self._policy = policy
-        self._centroid_velocity = CentroidVelocity(layout, scenario, self.control_period)
         if normalization is None:
             self._mean, self._std, self._clip = None, None, np.inf
         else:
@@ -65,22 +63,11 @@ class SB3Policy:
                                 + float(normalization["epsilon"]))
             self._clip = float(normalization["clip_obs"])
 
-    def reset(self) -> None:
-        self._centroid_velocity.reset()
-
-    def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        agents = list(observations)
-        obs = np.stack([np.asarray(observations[a], dtype=np.float64) for a in agents])
-        actions = self.act(obs)
-        return {a: actions[i] for i, a in enumerate(agents)}
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (N, 2) float32 for the team's observation block (N, D)."""
-        obs = self._centroid_velocity(obs)
+    def _act(self, obs: np.ndarray) -> np.ndarray:
         if self._mean is not None:
             obs = np.clip((obs - self._mean) / self._std, -self._clip, self._clip)
         actions, _ = self._policy.predict(obs.astype(np.float32), deterministic=True)
-        return np.asarray(actions, dtype=np.float32)
+        return actions
 
 
 def list_models() -> list[str]:

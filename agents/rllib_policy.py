@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.centroid_velocity import CentroidVelocity
 from agents.checkpoints import ModelLoadError
 from agents.rllib_train import MODULE_ID, require_ray
+from agents.trained_policy import TrainedPolicy
 from tocc_env.observation import ObservationLayout
 from tocc_env.scenario import Scenario
 
@@ -32,7 +32,7 @@ def is_rllib_checkpoint(path: str | Path) -> bool:
     return (Path(path) / MARKER).is_file()
 
 
-class RLlibPolicy:
+class RLlibPolicy(TrainedPolicy):
     """A PPO module trained with RLlib acting for every robot from its own observation.
 
     ## Protocol
@@ -43,30 +43,21 @@ class RLlibPolicy:
     ## Control period
     ``frame_skip × scenario.dt`` with the ``frame_skip`` of the training env config: the module
     acts as often as it did in training; the runner holds its action in between. The
-    ``centroid_velocity`` entry is measured over that period (:mod:`agents.centroid_velocity`).
+    ``centroid_velocity`` entry is measured over that period (:mod:`agents.trained_policy`).
     """
 
     def __init__(self, module: Any, scenario: Scenario, *, frame_skip: int,
                  layout: ObservationLayout, name: str):
-        self.name = name
-        self.control_period = frame_skip * scenario.dt
-        self.layout = layout
+        super().__init__(scenario, control_period=frame_skip * scenario.dt, layout=layout,
+                         name=name)
         self._module = module
-        self._centroid_velocity = CentroidVelocity(layout, scenario, self.control_period)
 
-    def reset(self) -> None:
-        self._centroid_velocity.reset()
-
-    def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _act(self, obs: np.ndarray) -> np.ndarray:
         import torch
 
-        agents = list(observations)
-        obs = self._centroid_velocity(np.stack([observations[a] for a in agents]))
         with torch.no_grad():
             out = self._module.forward_inference({"obs": torch.as_tensor(obs, dtype=torch.float32)})
-        mean = out["action_dist_inputs"][:, :2].numpy()
-        actions = np.clip(mean, -1.0, 1.0).astype(np.float32)
-        return {a: actions[i] for i, a in enumerate(agents)}
+        return out["action_dist_inputs"][:, :2].numpy()
 
 
 def load_rllib(path: str | Path, scenario: Scenario) -> RLlibPolicy:

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.centroid_velocity import CentroidVelocity
 from agents.checkpoints import ModelLoadError
+from agents.trained_policy import TrainedPolicy
 from tocc_env.observation import ObservationLayout
 from tocc_env.scenario import Scenario
 
@@ -56,7 +56,7 @@ def _frames(file: Path) -> int:
     return int(tail) if tail.isdigit() else -1
 
 
-class BenchMARLPolicy:
+class BenchMARLPolicy(TrainedPolicy):
     """A policy trained by BenchMARL on a tocc task, acting for every robot.
 
     ## Protocol
@@ -68,7 +68,7 @@ class BenchMARLPolicy:
     The actor acts on the team's observation block, so the team must have the size it was trained
     with; ``layout`` is the training task's :class:`~tocc_env.observation.ObservationLayout`. The
     ``centroid_velocity`` entry is measured over the policy's own period
-    (:mod:`agents.centroid_velocity`).
+    (:mod:`agents.trained_policy`).
 
     ## Control period
     ``frame_skip × scenario.dt`` with the training task's ``frame_skip``.
@@ -76,29 +76,20 @@ class BenchMARLPolicy:
 
     def __init__(self, actor: Any, scenario: Scenario, *, group: str, frame_skip: int,
                  layout: ObservationLayout, name: str):
-        self.name = name
-        self.control_period = frame_skip * scenario.dt
-        self.layout = layout
+        super().__init__(scenario, control_period=frame_skip * scenario.dt, layout=layout,
+                         name=name)
         self._actor = actor
         self._group = group
-        self._centroid_velocity = CentroidVelocity(layout, scenario, self.control_period)
 
-    def reset(self) -> None:
-        self._centroid_velocity.reset()
-
-    def __call__(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _act(self, obs: np.ndarray) -> np.ndarray:
         import torch
         from tensordict import TensorDict
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        agents = list(observations)
-        obs = self._centroid_velocity(np.stack([observations[a] for a in agents]))
         td = TensorDict({(self._group, "observation"): torch.as_tensor(obs[None], dtype=torch.float32)},
                         batch_size=[1])
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            action = self._actor(td)[(self._group, "action")][0].numpy()
-        actions = np.clip(action, -1.0, 1.0).astype(np.float32)
-        return {a: actions[i] for i, a in enumerate(agents)}
+            return self._actor(td)[(self._group, "action")][0].numpy()
 
 
 def load_benchmarl(path: str | Path, scenario: Scenario) -> BenchMARLPolicy:
