@@ -52,6 +52,11 @@ class CoverageEnv(SimShell, gym.Env):
     and fixed-shape arrays only, the same keys at every step; the records themselves are in
     ``env.unwrapped.accident_log``.
 
+    ## Errors
+    As the ParallelEnv's: ``RuntimeError`` for ``step()`` before ``reset()`` or after the horizon,
+    ``ValueError`` / ``TypeError`` naming the robot for a bad action, ``TypeError`` for reset
+    options that are not a dict; a refused call changes nothing.
+
     ## Arguments
     ``gymnasium.make("tocc_env/Coverage-v0", scenario="paper", render_mode=None,
     reward_scale=1e4, n_neighbors=4, risk_patch=0, **overrides)``; overrides are scenario fields.

@@ -111,6 +111,14 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     that clients which turn infos into arrays (TorchRL's ``PettingZooWrapper``, BenchMARL) can
     read them; the :class:`~tocc_env.incidents.Accident` records are in ``env.accident_log``.
 
+    ## Errors
+    ``step()`` before ``reset()`` or after the horizon, and ``state()``, ``render()`` or
+    ``add_accident()`` before ``reset()``: ``RuntimeError``. Actions with NaN, inf, outside the box
+    or of the wrong shape: ``ValueError``, and non-numbers ``TypeError``, naming the robot; a
+    missing or unknown agent: ``ValueError``; reset options that are not a dict: ``TypeError``;
+    start positions outside Q, of the wrong shape or not finite: ``ValueError``. A refused call
+    changes nothing: the env's state and random stream are as before it.
+
     ## Arguments
     ``tocc_env.parallel_env(scenario="paper", render_mode=None, *, reward="team",
     reward_scale=1e4, n_neighbors=4, risk_patch=0, **overrides)``; ``overrides`` are scenario
