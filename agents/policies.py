@@ -17,7 +17,7 @@ import numpy as np
 from stable_baselines3 import PPO, SAC
 
 from agents.checkpoints import ModelLoadError
-from agents.trained_policy import TrainedPolicy
+from agents.trained_policy import TrainedPolicy, check_control_period
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.scenario import Scenario
@@ -132,9 +132,7 @@ def load_policy(name_or_path: str | Path, scenario: str | Scenario = "paper", *,
                              f"({layout.size},)")
     repeat = int(card.get("action_repeat", 1))
     period = repeat * sc.dt
-    if abs(period / sc.step_period - round(period / sc.step_period)) > 1e-9 or period < sc.step_period:
-        raise ModelLoadError(f"model {path} acts every {period} s, not a whole number of the "
-                             f"scenario's env steps ({sc.step_period} s)")
+    check_control_period(period, sc, f"model {path}")
     return SB3Policy(model.policy, sc, action_repeat=repeat, normalization=card.get("normalization"),
                      layout=layout, name=str(card.get("name", path.stem)))
 

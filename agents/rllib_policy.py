@@ -19,7 +19,7 @@ import numpy as np
 
 from agents.checkpoints import ModelLoadError
 from agents.rllib_train import MODULE_ID, require_ray
-from agents.trained_policy import TrainedPolicy
+from agents.trained_policy import TrainedPolicy, check_control_period
 from tocc_env.observation import ObservationLayout
 from tocc_env.scenario import Scenario
 
@@ -89,7 +89,7 @@ def load_rllib(path: str | Path, scenario: Scenario) -> RLlibPolicy:
         raise ModelLoadError(f"RL module {module_dir} acts in {module.action_space}, not a "
                              f"velocity in [-1, 1]²")
     frame_skip = int(env_config.get("frame_skip", 1))
-    _check_period(frame_skip * scenario.dt, scenario, folder)
+    check_control_period(frame_skip * scenario.dt, scenario, folder)
     return RLlibPolicy(module, scenario, frame_skip=frame_skip, layout=layout,
                        name=f"rllib:{folder.resolve().name}")
 
@@ -117,10 +117,3 @@ def _module_dir(folder: Path) -> Path:
             return p
     raise ModelLoadError(f"{folder / _MODULES} holds modules {[p.name for p in modules]}; a policy "
                          f"for every robot needs exactly one, or one named {MODULE_ID!r}")
-
-
-def _check_period(period: float, scenario: Scenario, path: Path) -> None:
-    ratio = period / scenario.step_period
-    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
-        raise ModelLoadError(f"{path} acts every {period} s, not a whole number of the "
-                             f"scenario's env steps ({scenario.step_period} s)")

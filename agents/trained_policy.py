@@ -13,8 +13,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.checkpoints import ModelLoadError
 from tocc_env.observation import ObservationLayout
 from tocc_env.scenario import Scenario
+
+
+def check_control_period(period: float, scenario: Scenario, source: object) -> None:
+    """Raise :class:`~agents.checkpoints.ModelLoadError` unless a trained policy's control
+    ``period`` (s) is a whole number (≥ 1) of ``scenario``'s env steps: the runner can only hold
+    an action for whole steps. ``source`` names the model in the message."""
+    ratio = period / scenario.step_period
+    if abs(ratio - round(ratio)) > 1e-9 or period < scenario.step_period:
+        raise ModelLoadError(f"{source} acts every {period} s, not a whole number of the "
+                             f"scenario's env steps ({scenario.step_period} s)")
 
 
 class CentroidVelocity:

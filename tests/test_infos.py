@@ -68,9 +68,11 @@ def test_infos_become_tensors():
     torch = pytest.importorskip("torch")
     env = tocc_env.parallel_env("paper", **FAST, accident_rate=2.0)
     _, infos = env.reset(seed=1)
+    numeric = {torch.bool, torch.int64, torch.float32, torch.float64}
     for info in infos.values():
         for key, value in info.items():
-            assert torch.as_tensor(value).dtype != torch.float16, key   # it converts at all
+            tensor = torch.as_tensor(value)   # what PettingZooWrapper does to every info value
+            assert tensor.dtype in numeric and tuple(tensor.shape) == np.shape(value), key
 
 
 def test_aec_infos_keep_keys():

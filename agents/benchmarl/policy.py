@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from agents.checkpoints import ModelLoadError
-from agents.trained_policy import TrainedPolicy
+from agents.trained_policy import TrainedPolicy, check_control_period
 from tocc_env.observation import ObservationLayout
 from tocc_env.scenario import Scenario
 
@@ -119,11 +119,7 @@ def load_benchmarl(path: str | Path, scenario: Scenario) -> BenchMARLPolicy:
         raise ModelLoadError(f"{ckpt} was trained for teams of {trained.n_robots} robots; the "
                              f"scenario {scenario.name!r} has {scenario.n_robots}")
     frame_skip = int(task.config["frame_skip"])
-    period = frame_skip * scenario.dt
-    ratio = period / scenario.step_period
-    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
-        raise ModelLoadError(f"{ckpt} acts every {period} s, not a whole number of the "
-                             f"scenario's env steps ({scenario.step_period} s)")
+    check_control_period(frame_skip * scenario.dt, scenario, ckpt)
     try:
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         with tempfile.TemporaryDirectory() as scratch:
