@@ -87,6 +87,10 @@ class PlannerController(LocalController):
                                   ("lloyd_iterations", lloyd_iterations, 1)):
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{label} must be an integer ≥ {low}, got {value!r}")
+        if scenario.may_fail:
+            raise ValueError("the planner plans for the whole team and does not re-plan around "
+                             "failed robots yet: run it on a scenario without failures or "
+                             "failure_rate")
         super().__init__(scenario, name="planner", saturate=True, layout=layout)
         self.replan_period = float(replan_period)
         self.restarts = restarts

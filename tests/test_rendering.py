@@ -235,6 +235,219 @@ def test_overlays_draw_where_expected():
 
 
 # ---------------------------------------------------------------------------
+# failures, headings, bodies, sensing ranges and collisions
+
+NEW_OPTIONS = ("failed", "headings", "radius", "ranges", "collisions")
+
+
+def _two_robots(size: int = 128):
+    """A flat field with robot 0 at (2.5, 7.5) (top left) and robot 1 at (7.5, 2.5)."""
+    density = np.zeros((4, 4))
+    labels = np.zeros((4, 4), dtype=np.int32)
+    positions = np.array([[2.5, 7.5], [7.5, 2.5]])
+    speeds = np.array([1.0, 2.0])
+
+    def draw(**kw) -> np.ndarray:
+        return render_frame(density, labels, positions, speeds, SIDE, size=size, **kw)
+
+    return draw
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.any(a != b, axis=2)
+
+
+def _disc_mask(size: int, cx: float, cy: float, r: float) -> np.ndarray:
+    ys, xs = np.mgrid[0:size, 0:size]
+    return np.hypot(xs + 0.5 - cx, ys + 0.5 - cy) <= r
+
+
+def _pixel_radii(mask: np.ndarray, cx: float, cy: float) -> np.ndarray:
+    """Distance (px) from (cx, cy) of each True pixel's centre."""
+    ys, xs = np.nonzero(mask)
+    return np.hypot(xs + 0.5 - cx, ys + 0.5 - cy)
+
+
+@pytest.mark.parametrize("size", [16, 64, 200, 512])
+def test_new_options_left_out_give_the_same_pixels(size):
+    density, labels, positions, speeds = _scene(n=9, n_robots=4)
+    overlays = {
+        "objects": positions[:2] + 0.5,
+        "centroids": np.vstack([positions[:3] - 0.7, [[np.nan, np.nan]]]),
+        "dispatched": np.array([True, False, True, False]),
+        "accidents": positions[:1] + 1.0,
+    }
+    for extra in ({}, overlays):
+        plain = render_frame(density, labels, positions, speeds, SIDE, size=size, **extra)
+        nones = render_frame(
+            density,
+            labels,
+            positions,
+            speeds,
+            SIDE,
+            size=size,
+            **extra,
+            **dict.fromkeys(NEW_OPTIONS),
+        )
+        np.testing.assert_array_equal(plain, nones)
+        # Values that draw nothing must not perturb a single pixel either.
+        idle = render_frame(
+            density,
+            labels,
+            positions,
+            speeds,
+            SIDE,
+            size=size,
+            **extra,
+            failed=np.zeros(4, dtype=bool),
+            radius=0.0,
+            ranges=np.full(4, np.nan),
+            collisions=np.zeros((0, 2), dtype=int),
+        )
+        np.testing.assert_array_equal(plain, idle)
+
+
+def test_failed_robot_is_grey_with_a_cross_and_no_dispatch_ring():
+    size = 128
+    draw = _two_robots(size)
+    base = draw()
+    img = draw(failed=np.array([True, False]))
+    diff = _changed(base, img)
+    assert diff.any()
+    # Only robot 0's marker (32, 32) changes; robot 1 (96, 96) is untouched.
+    assert _pixel_radii(diff, 32.0, 32.0).max() < 8.0
+    np.testing.assert_array_equal(img[64:, 64:], base[64:, 64:])
+    r, g, b = img[32, 32].astype(int)  # the middle of the X is dark
+    assert max(r, g, b) < 80
+    grey = img[31, 33 + 1].astype(int)  # off the diagonals, inside the disc: grey
+    assert np.ptp(grey) <= 3 and 90 < grey[0] < 170
+    # Failing beats dispatched: no red ring, and no heading tick either.
+    both = draw(
+        failed=np.array([True, False]),
+        dispatched=np.array([True, False]),
+        headings=np.array([0.0, 0.0]),
+    )
+    np.testing.assert_array_equal(both[:64, :64], img[:64, :64])
+
+
+@pytest.mark.parametrize(
+    ("heading", "direction"),
+    [(0.0, (1, 0)), (np.pi / 2, (0, -1)), (np.pi, (-1, 0)), (-np.pi / 2, (0, 1))],
+)
+def test_heading_tick_points_along_heading(heading, direction):
+    size = 512  # marker radius 7.7 px, halo to 9.8 px, tick to 15.4 px
+    draw = _two_robots(size)
+    base = draw()
+    img = draw(headings=np.array([heading, 0.0]))
+    diff = _changed(base, img)
+    cx = cy = 128.0  # robot 0; robot 1 is at (384, 384)
+    # Beyond the disc's halo, the tick lies on the heading's side only (y up in the world).
+    beyond = diff[:256, :256] & ~(_disc_mask(256, cx, cy, 11.0))
+    ys, xs = np.nonzero(beyond)
+    assert ys.size > 0
+    along = (xs + 0.5 - cx) * direction[0] + (ys + 0.5 - cy) * direction[1]
+    assert along.min() > 8.0 and along.max() < 20.0
+    tip = (int(cy + 13 * direction[1]), int(cx + 13 * direction[0]))
+    assert max(img[tip].astype(int)) < 80  # ink
+    assert not diff[200:300, 200:300].any()  # nothing between the robots
+
+
+def test_body_ring_only_when_larger_than_the_marker():
+    size = 128  # 12.8 px per metre, marker radius 3 px
+    draw = _two_robots(size)
+    base = draw()
+    np.testing.assert_array_equal(draw(radius=0.1), base)  # 1.3 px: hidden by the marker
+    diff = _changed(base, draw(radius=1.0))
+    radii = _pixel_radii(diff[:64, :64], 32.0, 32.0)
+    assert radii.size > 0 and radii.min() > 12.8 - 3.0 and radii.max() < 12.8 + 3.0
+    radii = _pixel_radii(diff[64:, 64:], 32.0, 32.0)  # robot 1, same offsets in its quadrant
+    assert radii.size > 0 and radii.min() > 12.8 - 3.0 and radii.max() < 12.8 + 3.0
+
+
+def test_sensing_ranges_dashed_around_live_robots_only():
+    size = 128
+    draw = _two_robots(size)
+    base = draw()
+    img = draw(ranges=np.array([2.0, np.nan]))  # 25.6 px around robot 0, none for robot 1
+    diff = _changed(base, img)
+    radii = _pixel_radii(diff, 32.0, 32.0)
+    assert radii.size > 0 and radii.min() > 25.6 - 3.0 and radii.max() < 25.6 + 3.0
+    # Dashed: walking once round the circle hits both ink/white and untouched field.
+    angles = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
+    rows = np.clip((32.0 - 25.6 * np.sin(angles)).astype(int), 0, size - 1)
+    cols = np.clip((32.0 + 25.6 * np.cos(angles)).astype(int), 0, size - 1)
+    on = diff[rows, cols]
+    assert 0.3 < on.mean() < 0.9
+    # A scalar applies to every robot; infinite (unlimited) and failed ones are skipped.
+    both = _changed(base, draw(ranges=2.0))
+    assert both[64:, 64:].any() and both[:64, :64].any()
+    np.testing.assert_array_equal(draw(ranges=np.array([2.0, np.inf])), img)
+    failed = np.array([False, True])
+    np.testing.assert_array_equal(
+        draw(ranges=2.0, failed=failed), draw(ranges=np.array([2.0, np.nan]), failed=failed)
+    )
+
+
+def test_collision_segment_joins_the_pair():
+    size = 128
+    density = np.zeros((4, 4))
+    labels = np.zeros((4, 4), dtype=np.int32)
+    positions = np.array([[4.0, 5.0], [4.8, 5.0], [8.0, 2.0]])  # 0 and 1 overlap
+    speeds = np.array([1.0, 1.5, 2.0])
+    base = render_frame(density, labels, positions, speeds, SIDE, size=size)
+    img = render_frame(
+        density, labels, positions, speeds, SIDE, size=size, collisions=np.array([[0, 1]])
+    )
+    diff = _changed(base, img)
+    ys, xs = np.nonzero(diff)
+    # Between the two centres (51.2, 64) and (61.4, 64), plus the stroke's width.
+    assert xs.min() >= 51.2 - 4 and xs.max() <= 61.4 + 4
+    assert ys.min() >= 64 - 4 and ys.max() <= 64 + 4
+    r, g, b = img[64, 56].astype(int)
+    assert r > 180 and g < 90 and b < 90
+    # Either order of a pair draws the same segment; none at all changes nothing.
+    swapped = render_frame(density, labels, positions, speeds, SIDE, size=size, collisions=[[1, 0]])
+    assert np.abs(swapped.astype(int) - img.astype(int)).max() <= 1
+    empty = render_frame(density, labels, positions, speeds, SIDE, size=size, collisions=[])
+    np.testing.assert_array_equal(empty, base)
+
+
+def test_new_options_at_and_beyond_corners_do_not_crash():
+    density, labels, _, _ = _scene()
+    corners = np.array([[0.0, 0.0], [SIDE, SIDE], [0.0, SIDE], [SIDE, 0.0], [-3.0, SIDE + 3.0]])
+    speeds = np.arange(1.0, 6.0)
+    for size in (16, 33, 128):
+        img = render_frame(
+            density,
+            labels,
+            corners,
+            speeds,
+            SIDE,
+            size=size,
+            failed=np.array([True, False, False, True, False]),
+            headings=np.linspace(-4.0, 4.0, 5),
+            radius=2.0,
+            ranges=np.array([1.0, 1e3, 0.0, 3.0, 50.0]),  # 1 km: a ring far off the frame
+            collisions=np.array([[0, 1], [2, 4], [3, 4]]),
+        )
+        assert img.shape == (size, size, 3) and img.dtype == np.uint8
+    # An empty team accepts empty and scalar options.
+    img = render_frame(
+        density,
+        labels,
+        *_empty_team(),
+        SIDE,
+        size=32,
+        failed=np.zeros(0, dtype=bool),
+        headings=np.zeros(0),
+        radius=1.0,
+        ranges=2.0,
+        collisions=[],
+    )
+    np.testing.assert_array_equal(img, render_frame(density, labels, *_empty_team(), SIDE, size=32))
+
+
+# ---------------------------------------------------------------------------
 # input validation
 
 
@@ -260,6 +473,22 @@ def test_overlays_draw_where_expected():
         ({"accidents": np.zeros(3)}, "accidents"),
         ({"accidents": np.array([[np.nan, 1.0]])}, "accidents"),
         ({"density_max": 0.0}, "density_max"),
+        ({"failed": np.zeros(2, dtype=bool)}, "failed"),
+        ({"failed": np.zeros((3, 1), dtype=bool)}, "failed"),
+        ({"headings": np.zeros(4)}, "headings"),
+        ({"headings": np.array([0.0, np.nan, 1.0])}, "headings"),
+        ({"headings": np.array([0.0, np.inf, 1.0])}, "headings"),
+        ({"radius": -0.1}, "radius"),
+        ({"radius": np.nan}, "radius"),
+        ({"radius": np.ones(3)}, "radius"),
+        ({"ranges": np.ones(2)}, "ranges"),
+        ({"ranges": np.array([1.0, -1.0, 1.0])}, "ranges"),
+        ({"ranges": -2.0}, "ranges"),
+        ({"collisions": np.array([0, 1, 2])}, "collisions"),
+        ({"collisions": np.array([[0.0, 1.0]])}, "collisions"),
+        ({"collisions": np.array([[0, 3]])}, "collisions"),
+        ({"collisions": np.array([[-1, 0]])}, "collisions"),
+        ({"collisions": np.array([[1, 1]])}, "collisions"),
     ],
 )
 def test_bad_inputs_raise(kwargs, match):

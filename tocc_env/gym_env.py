@@ -98,15 +98,16 @@ class CoverageEnv(SimShell, gym.Env):
             raise RuntimeError("the episode is over (truncated at the horizon): call env.reset()")
         a = check_actions(as_action(action, "the team", (self.sim.n, 2)), self._names, self._bound)
         obs, rewards, truncated = self.sim.step(a)
-        if truncated:
+        terminated = self.sim.team_lost
+        if truncated or terminated:
             self._started = False
         if self.render_mode == "human":
             self.render()
-        return obs, float(rewards[0]), False, truncated, self._info()
+        return obs, float(rewards[0]), terminated, truncated and not terminated, self._info()
 
     def _info(self) -> dict[str, Any]:
         st = self.sim.stats
         return {"time_cost": self.sim.time_cost, "rms_response_time": self.sim.rms_response_time,
                 "mass": st.mass.copy(), "centroid": st.centroid.copy(), "cost": st.cost.copy(),
                 "dispatched": self.sim.dispatched.copy(), "accident_id": self.sim.accident_ids(),
-                "accidents_reached": len(self.sim.resolved)}
+                "accidents_reached": len(self.sim.resolved), **self.sim.robot_extras()}

@@ -104,6 +104,10 @@ class IncidentManager:
         the border of Q). If T falls inside the step the robot arrives at s + T and holds the
         site for the rest of it. Response time = arrival − occurrence.
 
+    Failures:
+        A failed robot (:meth:`fail`) is never sent; if it fails on its way, its accident goes
+        back to the head of the queue.
+
     Dwell:
         The robot stays ``scenario.dwell_time`` on site, holding against d, and returns to
         coverage at the end of the step in which its dwell ends: its policy's action applies
@@ -141,6 +145,7 @@ class IncidentManager:
         self._job = np.full(n, -1, dtype=np.int64)      # log index of each robot's accident
         self._release = np.zeros(n)                     # end of each on-site robot's dwell
         self.dispatched = np.zeros(n, dtype=bool)
+        self.failed = np.zeros(n, dtype=bool)
         self.log: list[Accident] = []
         self._queue: deque[int] = deque()
         self._next = self._gap()
@@ -197,9 +202,26 @@ class IncidentManager:
             self._phase[back] = _COVERING
             self._job[back] = -1
             self.dispatched[back] = False
-        while self._queue and not self.dispatched.all():
-            self._dispatch(self._queue.popleft(), new, end)
+        self._drain(new, end)
         return new, velocity, tuple(reached)
+
+    def fail(self, robot: int, positions: np.ndarray, t: float) -> None:
+        """Robot ``robot`` has failed, the team at ``positions`` at time ``t``: it is never sent
+        again, and an accident it was flying to goes back to the head of the queue (its
+        response time still counts from occurrence) for the first robot available."""
+        self.failed[robot] = True
+        k = self._job[robot]
+        if k >= 0 and self._phase[robot] == _FLYING:
+            self._queue.appendleft(int(k))
+        self._phase[robot] = _COVERING
+        self._job[robot] = -1
+        self.dispatched[robot] = False
+        self._drain(positions, t)
+
+    def _drain(self, positions: np.ndarray, t: float) -> None:
+        """Send the oldest waiting accidents to the robots available at time ``t``."""
+        while self._queue and not (self.dispatched | self.failed).all():
+            self._dispatch(self._queue.popleft(), positions, t)
 
     def assignment(self, robot: int) -> Accident | None:
         """The accident ``robot`` is answering, or ``None`` while it covers."""
@@ -232,7 +254,7 @@ class IncidentManager:
         d = positions - site
         # Squared times in the partition kernel's order of operations, so both agree on ties.
         t2 = (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) * self._weights
-        t2[self.dispatched] = np.inf
+        t2[self.dispatched | self.failed] = np.inf
         i = int(np.argmin(t2))
         if not math.isfinite(t2[i]):
             self._queue.append(k)

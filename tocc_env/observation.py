@@ -7,6 +7,7 @@ analytic controllers read exactly what the learned agents read.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,13 +85,25 @@ class ObservationLayout:
                                  mask 0 where there are fewer than K
     ``elapsed``            1     t / horizon
     ``dispatched``         1     1 while the robot is away at an accident (phase 2), else 0
+    ``heading``            2     unicycles only (``heading=True``): (cos θ_i, sin θ_i)
     ``risk_patch``         P²    optional: ψ on a P×P egocentric window of grid cells around
                                  p_i, zero outside the own cell and outside Q, / max ψ
     =====================  ====  =============================================================
+
+    Range-limited robots (a scenario with ``sensing_radius`` R or ``comm_radius`` r, see
+    :mod:`tocc_env.sensing`) observe only what they sense and hear: the *own cell* above is then
+    the range-limited cell L_i (the points within R that robot i reaches before every robot it
+    hears), ``neighbors`` are the robots it hears whose cells touch L_i, and the two shares are
+    normalized by what the robot itself senses, D_i = the risk mass within R of p_i:
+    ``mass_share`` = M(L_i) / D_i and ``cost_share`` = cost(L_i) / (D_i·(R/v_i)²), both in
+    [0, 1] (R is the diagonal of Q where only the communication range is limited); the risk
+    patch is masked to L_i and scaled by the largest ψ the robot senses. The speed
+    ratio v_i / max_j v_j is the team's roster, known in advance. Nothing else enters.
     """
 
     n_neighbors: int = 4
     patch: int = 0
+    heading: bool = False
     slices: dict[str, slice] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -98,7 +111,8 @@ class ObservationLayout:
         positive_int(self.patch, "risk_patch", minimum=0)
         sizes = [("speed", 1), ("position", 2), ("centroid_offset", 2), ("centroid_velocity", 2),
                  ("mass_share", 1), ("cost_share", 1), ("neighbors", 4 * self.n_neighbors),
-                 ("elapsed", 1), ("dispatched", 1), ("risk_patch", self.patch * self.patch)]
+                 ("elapsed", 1), ("dispatched", 1), ("heading", 2 if self.heading else 0),
+                 ("risk_patch", self.patch * self.patch)]
         slices, start = {}, 0
         for name, size in sizes:
             slices[name] = slice(start, start + size)
@@ -113,15 +127,75 @@ class ObservationLayout:
               time: float, centroids: np.ndarray, prev_centroids: np.ndarray, period: float,
               mass: np.ndarray, cost: np.ndarray, adjacency: np.ndarray, dispatched: np.ndarray,
               density: np.ndarray | None = None, labels: np.ndarray | None = None,
-              out: np.ndarray | None = None) -> np.ndarray:
-        """The (N, size) float32 observations of the whole team."""
+              out: np.ndarray | None = None, headings: np.ndarray | None = None,
+              limited: tuple | None = None) -> np.ndarray:
+        """The (N, size) float32 observations of the whole team.
+
+        ``headings`` (N,) rad fill the ``heading`` entry. ``limited`` = (``LimitedCells``,
+        sensing radius, communication radius (``None``: unlimited), the (N,) active robots)
+        switches to range-limited observations: the cell arrays
+        given are then the limited cells', and the shares and the risk patch are normalized and
+        masked as the class docstring says.
+        """
         n = len(positions)
         obs = np.empty((n, self.size), dtype=np.float32) if out is None else out
         _fill(obs, positions, speeds, side, time / horizon, centroids, prev_centroids, period,
               mass, cost, adjacency, dispatched, self.n_neighbors)
+        own = top = None
+        if limited is not None:
+            own = self._limit(obs, limited, positions, speeds, side, density)
+            if self.patch:
+                top = self._sensed_peaks(positions, side, density, limited[1])
         if self.patch:
-            obs[:, self.slices["risk_patch"]] = self.patches(positions, side, density, labels)
+            obs[:, self.slices["risk_patch"]] = self.patches(positions, side, density, labels,
+                                                             own=own, top=top)
+        if self.heading:
+            if headings is None:
+                raise ValueError("a layout with heading=True needs headings= (N,), rad")
+            obs[:, self.slices["heading"]] = self.headings(headings)
         return obs
+
+    @staticmethod
+    def headings(headings: np.ndarray) -> np.ndarray:
+        """The ``heading`` entries (…, 2), (cos θ, sin θ), of headings θ (…,) rad."""
+        return np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+
+    def _limit(self, obs: np.ndarray, limited: tuple, positions: np.ndarray,
+               speeds: np.ndarray, side: float, density: np.ndarray | None
+               ) -> np.ndarray | None:
+        """Range-limited shares written into ``obs``; the own-cell masks for the risk patch."""
+        from tocc_env.sensing import limited_mask
+        cells, radius, comm, active = limited
+        reach = math.sqrt(2.0) * side if radius is None else min(radius, math.sqrt(2.0) * side)
+        sensed = cells.disk_mass
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mass_share = np.where(sensed > 0, cells.mass / sensed, 0.0)
+            cost_share = np.where(sensed > 0, cells.cost / (sensed * (reach / speeds) ** 2), 0.0)
+        obs[:, self.slices["mass_share"].start] = mass_share
+        obs[:, self.slices["cost_share"].start] = cost_share
+        if not self.patch:
+            return None
+        return np.stack([limited_mask(positions, speeds, density.shape, side, radius, comm, i,
+                                      active) for i in range(len(positions))])
+
+    @staticmethod
+    def _sensed_peaks(positions: np.ndarray, side: float, density: np.ndarray,
+                      radius: float | None) -> np.ndarray:
+        """(N,) the largest ψ each robot senses (grid cells within ``radius`` of it)."""
+        n = density.shape[-1]
+        h = side / n
+        centres = (np.arange(n) + 0.5) * h
+        peaks = np.zeros(len(positions))
+        for i, (x, y) in enumerate(positions):
+            r = math.inf if radius is None else radius
+            cols = np.flatnonzero(np.abs(centres - x) <= r)
+            rows = np.flatnonzero(np.abs(centres - y) <= r)
+            if cols.size and rows.size:
+                d2 = (centres[cols][None, :] - x) ** 2 + (centres[rows][:, None] - y) ** 2
+                inside = d2 <= r * r
+                if inside.any():
+                    peaks[i] = density[np.ix_(rows, cols)][inside].max()
+        return peaks
 
     def build_batch(self, *, positions: np.ndarray, speeds: np.ndarray, side: float,
                     horizon: float, time: np.ndarray, centroids: np.ndarray,
@@ -147,9 +221,13 @@ class ObservationLayout:
         return obs
 
     def patches(self, positions: np.ndarray, side: float, density: np.ndarray,
-                labels: np.ndarray) -> np.ndarray:
+                labels: np.ndarray, own: np.ndarray | None = None,
+                top: np.ndarray | None = None) -> np.ndarray:
         """The ``risk_patch`` entries: (…, N, P²) float32 from positions (…, N, 2), ψ and cell
-        labels (…, n, n); a leading world axis B is allowed on all three."""
+        labels (…, n, n); a leading world axis B is allowed on all three. ``own`` (N, n, n)
+        bool, one team only, gives each robot's own cell instead of ``labels == i``, and ``top``
+        (N,) its own scale instead of max ψ (range-limited robots: the limited cells, and the
+        largest ψ each senses)."""
         res = density.shape[-1]
         p = self.patch
         lead, n = positions.shape[:-2], positions.shape[-2]
@@ -164,8 +242,13 @@ class ObservationLayout:
         def window(grid: np.ndarray) -> np.ndarray:   # [row = y, column = x] around each robot
             return np.take_along_axis(grid.reshape(lead + (res * res,)), flat, axis=-1
                                       ).reshape(lead + (n, p, p))
-        own = window(labels) == np.arange(n)[:, None, None]
-        top = density.max(axis=(-2, -1))[..., None, None, None]
+        if own is None:
+            own = window(labels) == np.arange(n)[:, None, None]
+        else:
+            own = np.take_along_axis(own.reshape(n, res * res), flat.reshape(n, p * p),
+                                     axis=-1).reshape(n, p, p)
+        top = (density.max(axis=(-2, -1))[..., None, None, None] if top is None
+               else top[:, None, None])
         values = np.divide(window(density), top, out=np.zeros(lead + (n, p, p)), where=top > 0)
         return np.where(inside & own, values, 0.0).reshape(lead + (n, p * p)).astype(np.float32)
 
@@ -196,4 +279,6 @@ class ObservationLayout:
             "neighbor_mask": nb[..., 3],
             "elapsed": o[..., s["elapsed"]][..., 0] * horizon,
             "dispatched": o[..., s["dispatched"]][..., 0],
+            **({"heading": np.arctan2(o[..., s["heading"]][..., 1], o[..., s["heading"]][..., 0])}
+               if self.heading else {}),
         }

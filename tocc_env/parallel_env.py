@@ -176,16 +176,25 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
         if self.sim.stats is None:
             raise RuntimeError("step() called before reset(): call env.reset() first")
         if not self.agents:
-            raise RuntimeError("the episode is over (all agents truncated): call env.reset()")
+            raise RuntimeError("the episode is over (every agent truncated or terminated): call "
+                               "env.reset()")
         obs, rewards, truncated = self.sim.step(self._action_array(actions))
         agents = self.agents
-        obs_d = self._obs_dict(obs)
-        rew_d = dict(zip(agents, rewards.tolist()))
-        term_d = dict.fromkeys(agents, False)
-        trunc_d = dict.fromkeys(agents, truncated)
-        infos = self._infos()
-        if truncated:
-            self.agents = []
+        if len(agents) == self.sim.n and not self.sim.failed_now:
+            obs_d = self._obs_dict(obs)
+            rew_d = dict(zip(agents, rewards.tolist()))
+            term_d = dict.fromkeys(agents, self.sim.team_lost)
+            infos = self._infos()
+        else:
+            rows = [self._index[a] for a in agents]
+            obs_d = {a: obs[i] for a, i in zip(agents, rows)}
+            rew_d = dict(zip(agents, rewards[rows].tolist()))
+            gone = set(self.sim.failed_now)
+            term_d = {a: self.sim.team_lost or i in gone for a, i in zip(agents, rows)}
+            every = self.sim.robot_infos()
+            infos = {a: every[i] for a, i in zip(agents, rows)}
+        trunc_d = {a: truncated and not term_d[a] for a in agents}
+        self.agents = [a for a in agents if not (term_d[a] or trunc_d[a])]
         if self.render_mode == "human":
             self.render()
         return obs_d, rew_d, term_d, trunc_d, infos
@@ -225,6 +234,8 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     def _action_array(self, actions: dict[str, Any]) -> np.ndarray:
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
+        if len(self.agents) < len(self.possible_agents):
+            return self._survivor_actions(actions)
         if actions.keys() != self._index.keys():
             check_keys(actions, self.agents, "agent")
             missing = [a for a in self.agents if a not in actions]
@@ -238,6 +249,23 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
             arr = np.empty((len(self.possible_agents), 2))
             for a, i in self._index.items():
                 arr[i] = as_action(actions[a], a, (2,))
+        return check_actions(arr, self.possible_agents, self._bound)
+
+
+    def _survivor_actions(self, actions: dict[str, Any]) -> np.ndarray:
+        """The (N, 2) actions once robots have failed: theirs are zero, and must not be sent."""
+        live = set(self.agents)
+        if actions.keys() != live:
+            dead = [a for a in actions if a in self._index and a not in live]
+            if dead:
+                raise ValueError(f"agents {dead} have failed (terminated) and left the episode; "
+                                 f"send actions for env.agents only: {self.agents}")
+            check_keys(actions, self.agents, "agent")
+            missing = [a for a in self.agents if a not in actions]
+            raise ValueError(f"missing actions for agents {missing}; every live agent must act")
+        arr = np.zeros((len(self.possible_agents), 2))
+        for a in self.agents:
+            arr[self._index[a]] = as_action(actions[a], a, (2,))
         return check_actions(arr, self.possible_agents, self._bound)
 
 

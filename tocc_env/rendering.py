@@ -4,8 +4,9 @@ This module holds everything that turns an environment state into pixels:
 
 * :func:`render_frame` draws one RGB frame (risk field, generalized Voronoi
   cell boundaries, robots coloured by top speed, risk objects, cell
-  centroids, dispatched robots and open accidents) with numpy alone, so it is
-  cheap enough to call every step and needs no display;
+  centroids, dispatched robots and open accidents; optionally failed robots,
+  unicycle headings, robot bodies, sensing ranges and collisions) with numpy
+  alone, so it is cheap enough to call every step and needs no display;
 * :func:`speed_colors` gives the robot colours, so legends and plots made
   elsewhere match the frames;
 * :func:`write_gif` writes a sequence of frames to an animated GIF atomically;
@@ -71,6 +72,9 @@ _BOUNDARY = np.array([248.0, 248.0, 248.0], dtype=np.float32)
 _INK = np.array([22.0, 22.0, 28.0], dtype=np.float32)
 _ALERT = np.array([235.0, 30.0, 40.0], dtype=np.float32)
 _OBJECT = np.array([255.0, 96.0, 200.0], dtype=np.float32)
+# Darker than the speed ramp's neutral middle (#dddcdc), so a failed robot never
+# reads as a mid-speed one even before its cross is noticed.
+_FAILED = np.array([128.0, 128.0, 128.0], dtype=np.float32)
 
 _MIN_SIZE = 16
 
@@ -90,6 +94,72 @@ def _points(name: str, value: Any, n: int | None = None, *, allow_nan: bool = Fa
     if not allow_nan and not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
     return arr
+
+
+def _per_robot_flags(name: str, value: Any, n: int) -> np.ndarray:
+    flags = np.asarray(value)
+    if flags.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},) to match positions, got {flags.shape}")
+    return flags.astype(bool)
+
+
+def _check_headings(value: Any, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ValueError(f"headings must have shape ({n},) to match positions, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"headings must be finite (radians), got {arr[~np.isfinite(arr)][0]}")
+    return arr
+
+
+def _check_radius(value: Any) -> float:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 0 or not np.isfinite(arr) or arr < 0.0:
+        raise ValueError(f"radius must be a finite number >= 0 (m), got {value!r}")
+    return float(arr)
+
+
+def _check_ranges(value: Any, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    elif arr.shape != (n,):
+        raise ValueError(
+            f"ranges must be a scalar or have shape ({n},) to match positions, got {arr.shape}"
+        )
+    # Non-finite entries mean "no range" (e.g. unlimited sensing) and are skipped, but a
+    # finite negative radius is a caller's bug, not something to hide.
+    bad = np.isfinite(arr) & (arr < 0.0)
+    if np.any(bad):
+        raise ValueError(f"ranges must be >= 0 where finite (m), got {arr[bad][0]}")
+    return arr
+
+
+def _check_collisions(value: Any, n: int) -> np.ndarray:
+    pairs = np.asarray(value)
+    if pairs.ndim == 1 and pairs.size == 0:
+        pairs = pairs.reshape(0, 2)
+    if pairs.ndim != 2 or pairs.shape[1] != 2:
+        raise ValueError(f"collisions must have shape (K, 2), got {pairs.shape}")
+    if pairs.size == 0:
+        return np.zeros((0, 2), dtype=np.intp)
+    if pairs.dtype.kind not in "iu":
+        raise ValueError(
+            f"collisions must be an integer array of robot indices, got dtype {pairs.dtype}"
+        )
+    # Negative indices are refused rather than wrapped: -1 is a common "none" sentinel.
+    bad = (pairs < 0) | (pairs >= n)
+    if np.any(bad):
+        raise ValueError(
+            f"collisions must hold robot indices in 0..{n - 1} (N = {n} positions), "
+            f"got {pairs[bad][0]}"
+        )
+    same = pairs[:, 0] == pairs[:, 1]
+    if np.any(same):
+        raise ValueError(
+            f"collisions must pair two different robots, got {pairs[same][0].tolist()}"
+        )
+    return pairs.astype(np.intp)
 
 
 def _check_size(size: Any) -> int:
@@ -152,12 +222,14 @@ def _upsample_index(n_rows: int, n_cols: int, size: int) -> tuple[np.ndarray, np
 # gives one pixel of anti-aliasing for the price of a subtraction.
 
 
-def _box(canvas: np.ndarray, px: float, py: float, extent: float):
+def _box(canvas: np.ndarray, px: float, py: float, extent: float, extent_y: float | None = None):
     size_y, size_x = canvas.shape[:2]
+    if extent_y is None:
+        extent_y = extent
     x0 = max(0, int(np.floor(px - extent)))
     x1 = min(size_x, int(np.ceil(px + extent)) + 1)
-    y0 = max(0, int(np.floor(py - extent)))
-    y1 = min(size_y, int(np.ceil(py + extent)) + 1)
+    y0 = max(0, int(np.floor(py - extent_y)))
+    y1 = min(size_y, int(np.ceil(py + extent_y)) + 1)
     if x0 >= x1 or y0 >= y1:
         return None
     dx = (np.arange(x0, x1, dtype=np.float32) + 0.5 - px)[None, :]
@@ -196,6 +268,70 @@ def _ring(canvas, px, py, radius, layers) -> None:
         return
     sl, dx, dy = hit
     _layers(canvas, sl, np.abs(np.sqrt(dx * dx + dy * dy) - radius), layers)
+
+
+def _sparse_ring(canvas, px, py, radius, layers, *, dash: float | None = None) -> None:
+    """A ring evaluated only on the pixels it covers, optionally dashed every ``dash`` px.
+
+    Sensing ranges can span much of the frame, so their bounding box is mostly
+    empty: the squared distance (no sqrt) picks out the thin annulus, and the
+    sqrt, arctan2 and blending then run on a few thousand pixels instead of
+    the whole box.
+    """
+    # Python floats keep the arithmetic in float32 (numpy scalars would promote it on NumPy 2).
+    px, py, radius = float(px), float(py), float(radius)
+    # Coverage is zero from w + 0.5 px off the circle, so nothing wider needs a look.
+    reach = layers[0][0] + 0.5
+    hit = _box(canvas, px, py, radius + reach + 0.5)
+    if hit is None:
+        return
+    (sy, sx), dx, dy = hit
+    d2 = dx * dx + dy * dy
+    inner = max(radius - reach, 0.0)
+    # flatnonzero is several times faster than a 2-D nonzero.
+    near = np.flatnonzero((d2 >= inner * inner) & (d2 <= (radius + reach) ** 2))
+    if near.size == 0:
+        return
+    width = d2.shape[1]
+    iy = near // width
+    ix = near - iy * width
+    ddx, ddy = dx[0, ix], dy[iy, 0]
+    dist = np.abs(np.sqrt(d2.ravel()[near]) - radius)
+    if dash is not None and radius > 0.0:
+        # A whole number of periods per turn, so no short dash at the arctan2 seam.
+        n_dash = max(6, round(2.0 * np.pi * radius / dash))
+        period = 2.0 * np.pi * radius / n_dash
+        turns = np.arctan2(ddy, ddx) * np.float32(n_dash / (2.0 * np.pi))
+        # Along-arc distance past the end of the nearest dash (half on, half off);
+        # taking the max with the radial distance caps the dashes like _cross's arms.
+        off = (np.abs(turns - np.floor(turns) - 0.5) - 0.25) * np.float32(period)
+        dist = np.maximum(dist, off)
+    flat = canvas.reshape(-1, 3)  # a view: the canvas is always C-contiguous
+    at = near + iy * (canvas.shape[1] - width) + (sy.start * canvas.shape[1] + sx.start)
+    # Channels first: broadcasting over a trailing axis of 3 runs numpy's inner
+    # loop three elements at a time, several times slower than three long rows.
+    region = np.ascontiguousarray(flat.take(at, axis=0).T, dtype=np.float32)
+    for half_width, color in layers:
+        region += np.clip(half_width + 0.5 - dist, 0.0, 1.0) * (color[:, None] - region)
+    flat[at] = np.clip(region + 0.5, 0.0, 255.0).astype(np.uint8).T
+
+
+def _segment(canvas, x0, y0, x1, y1, layers) -> None:
+    """A round-capped stroke from ``(x0, y0)`` to ``(x1, y1)``."""
+    pad = layers[0][0] + 1.0
+    # Python floats: numpy float64 scalars would promote the float32 field on NumPy 2.
+    hx, hy = 0.5 * float(x1 - x0), 0.5 * float(y1 - y0)
+    hit = _box(canvas, float(x0) + hx, float(y0) + hy, abs(hx) + pad, abs(hy) + pad)
+    if hit is None:
+        return
+    sl, dx, dy = hit  # relative to the midpoint, so the segment is t·(hx, hy), |t| <= 1
+    length2 = hx * hx + hy * hy
+    if length2 > 0.0:
+        t = np.clip((dx * hx + dy * hy) * np.float32(1.0 / length2), -1.0, 1.0)
+        ex, ey = dx - t * hx, dy - t * hy
+    else:  # both ends coincide: a dot
+        ex, ey = dx, dy
+    _layers(canvas, sl, np.sqrt(ex * ex + ey * ey), layers)
 
 
 def _square(canvas, px, py, half_side, layers) -> None:
@@ -239,6 +375,11 @@ def render_frame(
     accidents: np.ndarray | None = None,
     size: int = 512,
     density_max: float | None = None,
+    failed: np.ndarray | None = None,
+    headings: np.ndarray | None = None,
+    radius: float | None = None,
+    ranges: np.ndarray | float | None = None,
+    collisions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw one frame of the coverage scene as a ``(size, size, 3)`` uint8 image.
 
@@ -269,6 +410,24 @@ def render_frame(
     density_max
         Top of the colour scale; defaults to ``density.max()``.  Values above
         it saturate, values below zero clip to the bottom colour.
+    failed
+        ``(N,)`` bool; failed robots are drawn as grey discs with a dark X,
+        without a dispatched ring, heading tick or sensing range.
+    headings
+        ``(N,)`` unicycle headings in radians (counter-clockwise from +x);
+        each live robot gets a tick from its centre out to twice its marker radius.
+    radius
+        The robots' physical radius in metres; when it is larger on screen
+        than the marker, a thin ring of that radius shows each robot's body.
+    ranges
+        Sensing radius in metres, ``(N,)`` or one for all; drawn as a dashed
+        ring around each live robot.  Non-finite entries are skipped.
+    collisions
+        ``(K, 2)`` int pairs of robot indices currently overlapping, joined
+        by a red segment drawn over the robots.
+
+    All five are drawn only when given: leaving them ``None`` gives exactly
+    the frame drawn without them.
     """
     size = _check_size(size)
     side = float(side)
@@ -300,15 +459,13 @@ def render_frame(
     obj = None if objects is None else _points("objects", objects)
     cen = None if centroids is None else _points("centroids", centroids, n_robots, allow_nan=True)
     acc = None if accidents is None else _points("accidents", accidents)
-    if dispatched is None:
-        disp = np.zeros(n_robots, dtype=bool)
-    else:
-        disp = np.asarray(dispatched)
-        if disp.shape != (n_robots,):
-            raise ValueError(
-                f"dispatched must have shape ({n_robots},) to match positions, got {disp.shape}"
-            )
-        disp = disp.astype(bool)
+    no_flags = np.zeros(n_robots, dtype=bool)
+    disp = no_flags if dispatched is None else _per_robot_flags("dispatched", dispatched, n_robots)
+    dead = no_flags if failed is None else _per_robot_flags("failed", failed, n_robots)
+    head = None if headings is None else _check_headings(headings, n_robots)
+    body = None if radius is None else _check_radius(radius)
+    sense = None if ranges is None else _check_ranges(ranges, n_robots)
+    hits = None if collisions is None else _check_collisions(collisions, n_robots)
 
     if density_max is None:
         top = float(dens.max())
@@ -347,6 +504,15 @@ def render_frame(
     unit = max(1.0, size / 512.0)
     robot_r = max(3.0, 0.015 * size)
 
+    px, py = to_px(pos)
+
+    # Sensing rings go first: they are large and faint, and must not hide any mark.
+    if sense is not None:
+        layers = ((1.2 * unit, _INK), (0.5 * unit, _WHITE))
+        for k in np.flatnonzero(np.isfinite(sense) & (sense > 0.0) & ~dead):
+            # 12 px periods leave a clear 2.6 px gap once both dash ends' halos are in.
+            _sparse_ring(canvas, px[k], py[k], sense[k] * scale, layers, dash=12.0 * unit)
+
     if obj is not None:
         ring_r = max(4.0, 0.028 * size)
         layers = ((1.6 * unit, _INK), (0.8 * unit, _OBJECT))
@@ -367,10 +533,19 @@ def render_frame(
         for x, y in zip(*to_px(acc)):
             _cross(canvas, x, y, arm, layers, diagonal=True)
 
+    # Bodies under all markers, so a ring never hides a neighbour's disc; a body
+    # smaller than the marker would be covered by it anyway.
+    if body is not None and body * scale > robot_r:
+        layers = ((1.1 * unit, _WHITE), (0.5 * unit, _INK))
+        for x, y in zip(px, py):
+            _sparse_ring(canvas, x, y, body * scale, layers)
+
     outline = 1.3 * unit
-    for (x, y), color, alert in zip(zip(*to_px(pos)), colors, disp):
+    tick_layers = ((1.7 * unit, _WHITE), (0.9 * unit, _INK))
+    cross_layers = ((0.9 * unit, _INK),)
+    for k, (x, y, color) in enumerate(zip(px, py, colors)):
         layers: list[tuple[float, np.ndarray]] = []
-        if alert:
+        if disp[k] and not dead[k]:
             layers += [
                 (robot_r + outline + 3.6 * unit, _WHITE),
                 (robot_r + outline + 2.6 * unit, _ALERT),
@@ -378,9 +553,23 @@ def render_frame(
         layers += [
             (robot_r + outline + 0.8 * unit, _WHITE),
             (robot_r + outline, _INK),
-            (robot_r, color),
+            (robot_r, _FAILED if dead[k] else color),
         ]
         _disc(canvas, x, y, layers)
+        if dead[k]:
+            # 0.55 r keeps the X's tips (at 0.78 r from the centre) inside the disc.
+            _cross(canvas, x, y, 0.55 * robot_r, cross_layers, diagonal=True)
+        elif head is not None:
+            # Image rows grow downwards, hence the minus on the y component.
+            tip = 2.0 * robot_r
+            tip_x, tip_y = x + tip * np.cos(head[k]), y - tip * np.sin(head[k])
+            _segment(canvas, x, y, tip_x, tip_y, tick_layers)
+
+    # Over the robots: the pair overlaps, so the segment lies mostly on their discs.
+    if hits is not None:
+        layers = ((2.3 * unit, _INK), (1.3 * unit, _ALERT))
+        for i, j in hits:
+            _segment(canvas, px[i], py[i], px[j], py[j], layers)
 
     return canvas
 

@@ -7,6 +7,7 @@ are rejected with the closest allowed name), or from a preset in :mod:`tocc_env.
 
 from __future__ import annotations
 
+import difflib
 import math
 import sys
 from dataclasses import dataclass, field, fields
@@ -24,6 +25,20 @@ from tocc_env._validation import (
     positive_int,
 )
 from tocc_env.risk import RiskObject
+from tocc_env.unicycle import DEFAULT_MAX_TURN_RATE
+
+
+DYNAMICS = ("single_integrator", "unicycle")
+SAFETY = ("none", "barrier")
+
+
+def choose(value: Any, allowed: tuple[str, ...], name: str) -> str:
+    """``value`` if it is one of ``allowed``, else a ``ValueError`` suggesting the closest."""
+    if value not in allowed:
+        close = difflib.get_close_matches(str(value), allowed, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown {name} {value!r}{hint}; allowed: {list(allowed)}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -50,6 +65,22 @@ class Scenario:
         accident_rate: Poisson rate of accidents, 1/s (0 = phase 1 only).
         dwell_time: time a dispatched robot stays at an accident site, s.
         dispatch_in_partition: keep a dispatched robot in the partition while it is away.
+        dynamics: ``"single_integrator"`` (ṗ = u + d, actions are velocity fractions) or
+            ``"unicycle"`` (state (x, y, θ); actions are a linear speed fraction of v_i and an
+            angular rate fraction of ``max_turn_rate``; see :mod:`tocc_env.unicycle`).
+        max_turn_rate: a unicycle's top turn rate, rad/s.
+        robot_radius: each robot's radius, m (0: points). With a radius > 0 the infos count
+            ``collisions`` (pairs closer than the sum of radii) and the ``min_separation``.
+        safety: ``"none"``, or ``"barrier"``: a control-barrier-function filter changes the
+            commands as little as possible so that robots stay ``2·robot_radius`` apart
+            (:mod:`tocc_env.safety`; needs ``robot_radius`` > 0).
+        sensing_radius: a robot knows ψ only within this distance, m (``None``: everywhere).
+        comm_radius: a robot hears only the robots within this distance, m (``None``: all).
+            Either range makes the observations range-limited (:mod:`tocc_env.sensing`); the
+            metric stays the true H_t.
+        failures: ``(time, robot)`` pairs: robot ``robot`` fails at ``time`` s (stops for good,
+            leaves the partition and the agent set).
+        failure_rate: each robot also fails at a random time, a Poisson rate per second.
     """
 
     speeds: tuple[float, ...]
@@ -69,6 +100,14 @@ class Scenario:
     accident_rate: float = 0.0
     dwell_time: float = 5.0
     dispatch_in_partition: bool = False
+    dynamics: str = "single_integrator"
+    max_turn_rate: float = DEFAULT_MAX_TURN_RATE
+    robot_radius: float = 0.0
+    safety: str = "none"
+    sensing_radius: float | None = None
+    comm_radius: float | None = None
+    failures: tuple[tuple[float, int], ...] = ()
+    failure_rate: float = 0.0
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
@@ -116,10 +155,62 @@ class Scenario:
                              f"(|d| = {self.disturbance} m/s), or a dispatched robot could not be "
                              f"sure to reach its accident; the slowest top speed is "
                              f"{min(self.speeds)} m/s: lower disturbance or raise speeds")
+        self._check_robots()
         steps = self.horizon / self.step_period
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
             raise ValueError(f"horizon ({self.horizon} s) must be a positive whole number of env steps "
                              f"of dt·frame_skip = {self.step_period} s")
+
+    def _check_robots(self) -> None:
+        """The fields of real robots: dynamics, size and safety, ranges, failures."""
+        set_ = object.__setattr__
+        choose(self.dynamics, DYNAMICS, "dynamics")
+        set_(self, "max_turn_rate", positive_float(self.max_turn_rate, "max_turn_rate"))
+        if self.dynamics == "unicycle":
+            if not self.saturate:
+                raise ValueError("dynamics='unicycle' needs saturate=True: its actions are "
+                                 "fractions of the top speed and turn rate, in [-1, 1]")
+            if self.accident_rate > 0:
+                raise ValueError("dynamics='unicycle' does not take accidents yet (accident_rate "
+                                 "must be 0): dispatch flies robots as single integrators")
+        set_(self, "robot_radius", finite_float(self.robot_radius, "robot_radius", minimum=0.0))
+        choose(self.safety, SAFETY, "safety")
+        if self.safety == "barrier" and self.robot_radius <= 0:
+            raise ValueError("safety='barrier' keeps robots 2·robot_radius apart: set "
+                             "robot_radius > 0 (m)")
+        for name in ("sensing_radius", "comm_radius"):
+            value = getattr(self, name)
+            if value is not None:
+                set_(self, name, positive_float(value, name))
+        if isinstance(self.failures, (str, bytes)) or not hasattr(self.failures, "__iter__"):
+            raise TypeError(f"failures must be a sequence of (time, robot) pairs, got "
+                            f"{self.failures!r}")
+        events, seen = [], set()
+        for k, pair in enumerate(self.failures):
+            where = f"failures[{k}]"
+            if isinstance(pair, (str, bytes)) or not hasattr(pair, "__len__") or len(pair) != 2:
+                raise ValueError(f"{where} must be a pair (time s, robot index), got {pair!r}")
+            t = positive_float(pair[0], f"{where} time")
+            robot = positive_int(pair[1], f"{where} robot", minimum=0)
+            if robot >= self.n_robots:
+                raise ValueError(f"{where} names robot {robot}, but the robots are 0 … "
+                                 f"{self.n_robots - 1}")
+            if robot in seen:
+                raise ValueError(f"{where}: robot {robot} is listed to fail twice")
+            seen.add(robot)
+            events.append((t, robot))
+        set_(self, "failures", tuple(events))
+        set_(self, "failure_rate", finite_float(self.failure_rate, "failure_rate", minimum=0.0))
+
+    @property
+    def range_limited(self) -> bool:
+        """Whether observations are range-limited (a finite sensing or communication radius)."""
+        return self.sensing_radius is not None or self.comm_radius is not None
+
+    @property
+    def may_fail(self) -> bool:
+        """Whether robots can fail in an episode (listed ``failures`` or a ``failure_rate``)."""
+        return bool(self.failures) or self.failure_rate > 0
 
     # ---- derived quantities -------------------------------------------------------------------
     @property
@@ -179,6 +270,8 @@ class Scenario:
             raise ValueError("scenario needs 'speeds' (one top speed per robot, m/s)")
         body = dict(data)
         body["objects"] = tuple(RiskObject.from_dict(o) for o in body.get("objects", ()))
+        if body.get("failures") is not None:
+            body["failures"] = tuple(tuple(p) for p in body["failures"])
         if body.get("initial_positions") is not None:
             body["initial_positions"] = tuple(tuple(p) for p in body["initial_positions"])
         return cls(**body)
@@ -204,7 +297,11 @@ class Scenario:
                 value = list(value)
             elif name == "initial_positions" and value is not None:
                 value = [list(p) for p in value]
-            if value is None:
+            elif name == "failures":
+                value = [list(p) for p in value]
+            if value is None or (name in _ROBOT_DEFAULTS and value == _ROBOT_DEFAULTS[name]):
+                # Fields at their default are left out of the robot fields: the plain data of a
+                # scenario from before they existed stays the same, and so do keys hashed from it.
                 continue
             out[name] = value
         return out
@@ -213,6 +310,10 @@ class Scenario:
 def agent_names(n: int) -> list[str]:
     """The agents of an N-robot team, ``robot_0`` … ``robot_{N-1}`` (the envs' agent ids)."""
     return [f"robot_{i}" for i in range(n)]
+
+
+_ROBOT_DEFAULTS = {"dynamics": "single_integrator", "max_turn_rate": DEFAULT_MAX_TURN_RATE,
+                   "robot_radius": 0.0, "safety": "none", "failures": [], "failure_rate": 0.0}
 
 
 def field_names() -> list[str]:

@@ -31,7 +31,11 @@ from tocc_env.partition import (
     _uses_parallel,
 )
 from tocc_env.risk import _separable_grid
+from tocc_env.robots import RobotTeam, needs_team
+from tocc_env.safety import separation
 from tocc_env.scenario import Scenario
+from tocc_env.sensing import LimitedCells, limited_cells
+from tocc_env.unicycle import DEFAULT_LOOKAHEAD
 from tocc_env.scenarios import RandomizedFamily
 
 REWARDS = ("team", "marginal", "cell")
@@ -112,6 +116,8 @@ class CoverageSim:
         self.resolved: tuple[Accident, ...] = ()   # accidents reached during the last step
         self._idle = np.zeros(self.n, dtype=bool)
         self._incident_rng: np.random.Generator | None = None
+        self.team: RobotTeam | None = None
+        self.limited: LimitedCells | None = None
 
     # ---- state transitions ---------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, positions: np.ndarray | None = None) -> np.ndarray:
@@ -121,8 +127,10 @@ class CoverageSim:
         # A child stream: accidents never shift the draws of start positions or worlds.
         self._incident_rng = rng.spawn(1)[0] if sc.accident_rate > 0 else None
         self.incidents = IncidentManager(sc, self._incident_rng) if self._incident_rng else None
+        self.team = RobotTeam(sc, rng) if needs_team(sc) else None
         self._enter(start, 0)
-        self._prev_centroids = self.stats.centroid.copy()
+        self._prev_centroids = (self.stats.centroid if self.limited is None
+                                else self.limited.centroid).copy()
         return self.observations()
 
     def restore(self, positions: np.ndarray, steps: int, prev_centroids: np.ndarray,
@@ -133,9 +141,12 @@ class CoverageSim:
         ``prev_centroids`` (N, 2) the centroids one step earlier, ``velocity`` (N, 2) the last
         command. :meth:`~tocc_env.vector_env.BatchedCoverageSim.world` hands out its worlds so.
         """
-        if self.family is not None or self.scenario.accident_rate > 0:
-            raise ValueError("restore() needs a fixed scenario without accidents (accident_rate "
-                             "= 0): a family or accidents in flight carry state it cannot set")
+        sc = self.scenario
+        if self.family is not None or sc.accident_rate > 0 or needs_team(sc):
+            raise ValueError("restore() needs a fixed scenario of point robots without accidents "
+                             "or failures (accident_rate = 0, dynamics 'single_integrator', safety "
+                             "'none', no failures): a family, accidents in flight, headings or "
+                             "failure times carry state it cannot set")
         self.incidents, self._incident_rng = None, None
         self._enter(np.array(positions, dtype=float), steps)
         self._prev_centroids = np.array(prev_centroids, dtype=float)
@@ -149,6 +160,7 @@ class CoverageSim:
         self.time = steps * sc.step_period
         self._speeds = sc.speeds_array
         self.resolved = ()
+        self.limited = None
         n = sc.resolution
         self.density = np.empty((n, n))
         h = sc.side / n
@@ -164,19 +176,24 @@ class CoverageSim:
         act = np.ascontiguousarray(actions, dtype=np.float64)
         if act.shape != self.positions.shape:
             raise ValueError(f"actions must have shape {self.positions.shape}, got {act.shape}")
-        self.velocity, moved = np.empty((self.n, 2)), np.empty((self.n, 2))
-        _advance(act, self._speeds, True, sc.saturate, self.positions, period,
-                 sc.disturbance_displacement(self.time, period), self.n, sc.side, self.velocity,
-                 moved)
-        if self.incidents is None:
-            self.positions = moved
+        if self.team is not None:
+            self.positions, self.velocity, self.resolved = self.team.step(
+                act, self.positions, self.time, (self.steps + 1) * period, self.incidents)
         else:
-            self.positions, self.velocity, self.resolved = self.incidents.advance(
-                self.positions, self.velocity, self.time, period)
+            self.velocity, moved = np.empty((self.n, 2)), np.empty((self.n, 2))
+            _advance(act, self._speeds, True, sc.saturate, self.positions, period,
+                     sc.disturbance_displacement(self.time, period), self.n, sc.side,
+                     self.velocity, moved)
+            if self.incidents is None:
+                self.positions = moved
+            else:
+                self.positions, self.velocity, self.resolved = self.incidents.advance(
+                    self.positions, self.velocity, self.time, period)
         self.steps += 1
         # Whole steps times the period, not a running sum, so t stays exact over long episodes.
         self.time = self.steps * period
-        self._prev_centroids = self.stats.centroid
+        self._prev_centroids = (self.stats.centroid if self.limited is None
+                                else self.limited.centroid)
         obs = self._update()
         return obs, self.rewards(), self.steps >= sc.max_steps
 
@@ -199,10 +216,29 @@ class CoverageSim:
             raise ValueError(_message(code))
         self.stats = CellStats(sums[0], cen, sums[1], pairs, adj, labels,
                                sums[2] if marginal else None)
+        if sc.range_limited:
+            return self._limited_observations(obs)
         if layout.patch:
             obs[:, layout.slices["risk_patch"]] = layout.patches(self.positions, sc.side,
                                                                  self.density, labels)
+        if self.team is not None and self.team.unicycle:
+            obs[:, layout.slices["heading"]] = layout.headings(self.team.headings)
         return obs
+
+    def _limited_observations(self, obs: np.ndarray) -> np.ndarray:
+        """The observations of range-limited robots (see :mod:`tocc_env.sensing`): every entry
+        from what the robot senses within ``sensing_radius`` and hears within ``comm_radius``."""
+        sc = self.scenario
+        self.limited = limited_cells(
+            self.positions, self._speeds, self.density, sc.side, _range(sc.sensing_radius),
+            _range(sc.comm_radius), self._limited_active())
+        if self.steps == 0:   # no step yet: the centroids are their own previous value
+            self._prev_centroids = self.limited.centroid
+        return self.observations(out=obs)
+
+    def _limited_active(self) -> np.ndarray:
+        """Robots that sense, hear and are heard: those covering (alive, not dispatched)."""
+        return self.alive & ~self.dispatched
 
     def _covering(self) -> np.ndarray | None:
         """Robots in the partition: ``None`` (all) unless some are away at accidents.
@@ -211,13 +247,35 @@ class CoverageSim:
         would leave too few (none, or one under the marginal reward, whose H_t without the sole
         robot is infinite), everyone stays in.
         """
+        alive = None if self.team is None or self.team.schedule is None else self.team.alive
         if self.incidents is None or self.scenario.dispatch_in_partition:
-            return None
+            return None if alive is None or alive.all() else self._survivors(alive)
         away = self.incidents.dispatched
         need = 2 if self.reward == "marginal" else 1
-        if not away.any() or self.n - int(away.sum()) < need:
-            return None
-        return ~away
+        alive = np.ones(self.n, dtype=bool) if alive is None else alive
+        if not away.any() or int((alive & ~away).sum()) < need:
+            return None if alive.all() else self._survivors(alive)
+        return alive & ~away
+
+    def _survivors(self, alive: np.ndarray) -> np.ndarray:
+        """The robots left to cover: the survivors, or (when none survive) those that failed
+        during the last step, standing where they stopped, for the final H_t."""
+        if alive.any():
+            return alive
+        return np.isin(np.arange(self.n), self.team.failed_now)
+
+    @property
+    def alive(self) -> np.ndarray:
+        """(N,) bool: robots that have not failed (all of them without failures)."""
+        return np.ones(self.n, dtype=bool) if self.team is None else self.team.alive
+
+    @property
+    def team_lost(self) -> bool:
+        """Whether the episode has ended because too few robots are left: none (one under the
+        marginal reward, which needs H_t without a robot)."""
+        if self.team is None or self.team.schedule is None:
+            return False
+        return int(self.team.alive.sum()) < (2 if self.reward == "marginal" else 1)
 
     # ---- phase 2 -------------------------------------------------------------------------------
     def add_accident(self, position: tuple[float, float] | np.ndarray) -> Accident:
@@ -225,6 +283,7 @@ class CoverageSim:
         if self.stats is None:
             raise RuntimeError("add_accident() called before reset(): call reset() first")
         manager = self.incidents or IncidentManager(self.scenario, self._incident_rng)
+        manager.failed |= ~self.alive   # a manager made now has not seen the failures so far
         record = manager.add(position, self.time, self.positions)
         self.incidents = manager   # only now: a rejected position leaves phase 2 off
         return record
@@ -240,13 +299,20 @@ class CoverageSim:
         return [] if self.incidents is None else self.incidents.log
 
     # ---- outputs -------------------------------------------------------------------------------
-    def observations(self) -> np.ndarray:
-        sc, st = self.scenario, self.stats
+    def observations(self, out: np.ndarray | None = None) -> np.ndarray:
+        """The (N, D) observation block of the current state (range-limited cells where the
+        scenario limits the ranges)."""
+        sc = self.scenario
+        cells = self.stats if self.limited is None else self.limited
         return self.layout.build(
             positions=self.positions, speeds=self._speeds, side=sc.side, horizon=sc.horizon,
-            time=self.time, centroids=st.centroid, prev_centroids=self._prev_centroids,
-            period=sc.step_period, mass=st.mass, cost=st.cost, adjacency=st.adjacency,
-            dispatched=self.dispatched, density=self.density, labels=st.labels)
+            time=self.time, centroids=cells.centroid, prev_centroids=self._prev_centroids,
+            period=sc.step_period, mass=cells.mass, cost=cells.cost,
+            adjacency=cells.adjacency, dispatched=self.dispatched, density=self.density,
+            labels=self.stats.labels, out=out,
+            limited=None if self.limited is None else (self.limited, sc.sensing_radius,
+                                                       sc.comm_radius, self._limited_active()),
+            headings=None if self.team is None else self.team.headings)
 
     def rewards(self) -> np.ndarray:
         return reward_values(self.reward, self.reward_scale, self.time_cost, self.stats.cost,
@@ -265,10 +331,42 @@ class CoverageSim:
         dispatched = self.dispatched.tolist()
         ids = self.accident_ids().tolist()
         reached = len(self.resolved)
-        return [{"mass": mass[i], "centroid": centroids[i], "cost": cost[i],
-                 "time_cost": self.time_cost, "rms_response_time": self.rms_response_time,
-                 "dispatched": dispatched[i], "accident_id": ids[i],
-                 "accidents_reached": reached} for i in range(self.n)]
+        out = [{"mass": mass[i], "centroid": centroids[i], "cost": cost[i],
+                "time_cost": self.time_cost, "rms_response_time": self.rms_response_time,
+                "dispatched": dispatched[i], "accident_id": ids[i],
+                "accidents_reached": reached} for i in range(self.n)]
+        extra = self.robot_extras()
+        if extra:
+            failed = extra.pop("failed", None)
+            for i, info in enumerate(out):
+                info.update(extra)
+                if failed is not None:
+                    info["failed"] = bool(failed[i])
+        return out
+
+    def robot_extras(self) -> dict[str, Any]:
+        """The infos of real robots, present only where the scenario has them: ``collisions``
+        (pairs of robots closer than the sum of their radii now) and ``min_separation`` (the
+        least ‖p_i − p_j‖ − 2r, m, capped at the side) with ``robot_radius`` > 0; ``failed``
+        (N,) bool with failures."""
+        sc = self.scenario
+        extra: dict[str, Any] = {}
+        if sc.robot_radius > 0:
+            extra["collisions"], extra["min_separation"] = self.separation()
+        if sc.may_fail:
+            extra["failed"] = ~self.alive
+        return extra
+
+    def separation(self) -> tuple[int, float]:
+        """(pairs closer than the sum of radii, least clearance ‖p_i − p_j‖ − 2r in m, capped at
+        the side)."""
+        sc = self.scenario
+        return separation(self.positions, np.full(self.n, sc.robot_radius), cap=sc.side)
+
+    @property
+    def failed_now(self) -> list[int]:
+        """Robots that failed during the last step."""
+        return [] if self.team is None else self.team.failed_now
 
     def accident_ids(self) -> np.ndarray:
         """(N,) int64: per robot, the index in :attr:`accident_log` of the accident it answers,
@@ -284,7 +382,25 @@ class CoverageSim:
                             objects=sc.risk.centers(self.time), centroids=st.centroid,
                             dispatched=self.dispatched,
                             accidents=None if self.incidents is None else self.incidents.open_sites(),
-                            size=size)
+                            size=size, **self._robot_marks())
+
+    def _robot_marks(self) -> dict[str, Any]:
+        """What :func:`~tocc_env.rendering.render_frame` draws of real robots: failed ones,
+        headings, bodies, sensing ranges and the pairs in collision (only what the scenario has)."""
+        sc = self.scenario
+        marks: dict[str, Any] = {}
+        if sc.may_fail:
+            marks["failed"] = ~self.alive
+        if self.team is not None and self.team.unicycle:
+            marks["headings"] = self.team.headings
+        if sc.sensing_radius is not None:
+            marks["ranges"] = sc.sensing_radius
+        if sc.robot_radius > 0:
+            marks["radius"] = sc.robot_radius
+            gap = self.positions[:, None, :] - self.positions[None, :, :]
+            close = np.hypot(gap[..., 0], gap[..., 1]) < 2 * sc.robot_radius
+            marks["collisions"] = np.argwhere(np.triu(close, 1))
+        return marks
 
     def state(self) -> np.ndarray:
         """Global state for centralized critics: see :meth:`state_size`."""
@@ -296,6 +412,10 @@ class CoverageSim:
         """positions (2N) + speed ratios (N) + centroid offsets (2N) + mass shares (N) +
         dispatched flags (N) + elapsed fraction (1)."""
         return 7 * self.n + 1
+
+
+def _range(radius: float | None) -> float:
+    return math.inf if radius is None else radius
 
 
 def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: float,
@@ -314,7 +434,8 @@ def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: 
         raise ValueError("reward='marginal' needs at least 2 robots (it is H_t without the "
                          "robot minus H_t)")
     return (family, first, positive_float(reward_scale, "reward_scale"),
-            ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch))
+            ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch,
+                              heading=first.dynamics == "unicycle"))
 
 
 def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,
@@ -322,14 +443,36 @@ def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,
     """The scenario and (N, 2) start positions of a new episode.
 
     Draws in a fixed order — the family's world, then uniform starts unless ``positions`` or the
-    scenario's ``initial_positions`` give them — so every sim seeded alike starts alike.
+    scenario's ``initial_positions`` give them (robots with a body start apart, see
+    :func:`apart`) — so every sim seeded alike starts alike.
     """
     sc = spec.sample(rng) if isinstance(spec, RandomizedFamily) else spec
     if positions is not None:
         return sc, np.array(positions, dtype=float)
     if sc.initial_positions is None:
+        if sc.robot_radius > 0:
+            return sc, apart(sc, rng)
         return sc, rng.uniform(0.0, sc.side, size=(sc.n_robots, 2))
     return sc, np.array(sc.initial_positions, dtype=float)
+
+
+def apart(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+    """(N, 2) uniform start positions in Q, no two robots closer than their bodies allow:
+    2·robot_radius, plus four lookaheads for unicycles (so that the points a safety filter keeps
+    apart start apart too). Each robot is drawn again until it clears the ones before it."""
+    sc = scenario
+    gap = 2 * sc.robot_radius + (4 * DEFAULT_LOOKAHEAD if sc.dynamics == "unicycle" else 0.0)
+    out = np.empty((sc.n_robots, 2))
+    for i in range(sc.n_robots):
+        for _ in range(10_000):
+            p = rng.uniform(0.0, sc.side, size=2)
+            if i == 0 or np.hypot(*(out[:i] - p).T).min() >= gap:
+                break
+        else:
+            raise ValueError(f"could not place {sc.n_robots} robots of radius {sc.robot_radius} m "
+                             f"apart in a {sc.side} m square: fewer or smaller robots")
+        out[i] = p
+    return out
 
 
 def coverage_summary(cost: np.ndarray, mass: np.ndarray
