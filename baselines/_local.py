@@ -86,10 +86,10 @@ class LocalController:
         if missing and not self.scenario.may_fail:
             raise ValueError(f"policy {self.name!r} needs the observation of every robot of the "
                              f"scenario (robots leave only by failing); {missing} missing")
-        block = np.full((len(self._agents), self.layout.size), np.nan)
-        for i, a in enumerate(self._agents):
-            if a in observations:
-                block[i] = observations[a]
+        present = [a for a in self._agents if a in observations]
+        rows = np.stack([observations[a] for a in present])
+        block = np.full((len(self._agents), rows.shape[1]), np.nan)
+        block[[self._agents.index(a) for a in present]] = rows
         sc = self.scenario
         local = self.layout.unpack(block, side=sc.side, speeds=sc.speeds_array,
                                    horizon=sc.horizon)

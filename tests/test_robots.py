@@ -228,3 +228,24 @@ def test_everything_combined_passes_the_api_test_and_is_deterministic():
     a = _rollout(tocc_env.parallel_env(sc), 9, 200, policy)
     b = _rollout(tocc_env.parallel_env(sc), 9, 200, policy)
     assert a == b and len(a) > 10
+
+
+# ---- batched forms -----------------------------------------------------------------------------
+@pytest.mark.parametrize("changes", [{"dynamics": "unicycle"},
+                                     {"robot_radius": 1.0, "safety": "barrier"},
+                                     {"sensing_radius": 15.0, "comm_radius": 30.0}])
+def test_vector_env_runs_real_robots_world_by_world_as_sync_does(changes):
+    runs = []
+    for mode in ("vector_entry_point", "sync"):
+        env = gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=2, vectorization_mode=mode,
+                                 horizon=0.2, **changes)
+        obs, _ = env.reset(seed=0)
+        for _ in range(25):
+            obs, rew, *_ = env.step(np.full((2, 4, 2), 0.2, np.float32))
+        runs.append((obs, rew))
+    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+
+
+def test_batched_forms_refuse_failures_by_name():
+    with pytest.raises(ValueError, match="failures.*parallel_env"):
+        gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=2, failure_rate=0.1)

@@ -53,6 +53,11 @@ def _unbatchable(scenario: Scenario) -> str | None:
     if scenario.accident_rate > 0:
         return ("accidents (accident_rate > 0) move robots and change the partition one world at "
                 "a time")
+    if scenario.dynamics != "single_integrator" or scenario.safety != "none":
+        return (f"dynamics={scenario.dynamics!r} and safety={scenario.safety!r} run through each "
+                f"world's RobotTeam")
+    if scenario.range_limited:
+        return "range-limited observations (sensing_radius, comm_radius) are built world by world"
     return None
 
 
@@ -385,6 +390,11 @@ def coverage_worlds(scenario: Scenario | RandomizedFamily, num_worlds: int, *,
     """
     first = (scenario.sample(np.random.default_rng(0)) if isinstance(scenario, RandomizedFamily)
              else scenario)
+    if first.may_fail:
+        raise ValueError("batched worlds keep a fixed team for the whole episode, but this "
+                         "scenario has failures (failures or failure_rate > 0), which end robots' "
+                         "episodes early: run it on tocc_env.parallel_env (robots leave env.agents) "
+                         "or the Gymnasium CoverageEnv (it terminates when the team is lost)")
     per_world = isinstance(first, Scenario) and (num_worlds == 1
                                                  or _unbatchable(first) is not None)
     cls = CoverageSimLoop if per_world else BatchedCoverageSim
