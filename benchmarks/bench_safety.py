@@ -97,6 +97,29 @@ def env_step(n: int):
     return step
 
 
+def coverage_step(n: int, safety_mode: str, dynamics: str = "single_integrator"):
+    """One ParallelEnv step of greedy coverage in a randomized world of n robots of radius 1 m,
+    with the scenario's ``safety`` as given (the filter inside the env, as users run it). The
+    greedy actions are computed outside the timed call, from the last observations."""
+    from baselines import GreedyCentroidController
+    sc = scenarios.randomized(10_000, n_robots=n, robot_radius=RADIUS, safety=safety_mode,
+                              dynamics=dynamics)
+    env = tocc_env.parallel_env(sc)
+    policy = GreedyCentroidController(sc)
+    state = {"obs": env.reset(seed=0)[0]}
+
+    def step() -> None:
+        if not env.agents:
+            state["obs"] = env.reset()[0]
+        state["obs"] = env.step(state["actions"])[0]
+
+    def act() -> None:
+        state["actions"] = policy(state["obs"])
+
+    act()
+    return step, act, env
+
+
 def conflict_counts(f: BarrierFilter, cases) -> tuple[float, float, float, float]:
     """Mean active pairs, share of steps with any, mean solver calls per step, unsolved steps."""
     counted = Counted()
@@ -200,6 +223,30 @@ def main() -> None:
         lines.append(f"| {n} | {env_s * 1e6:.0f} µs | {filter_s * 1e6:.1f} µs | "
                      f"{(filter_s + env_s) / env_s:.3f} | {active:.2f} | {share:.1%} | "
                      f"{calls:.3f} | {unsolved:.0f} |")
+        print(lines[-1], flush=True)
+
+    lines += ["", ("In the env: a `ParallelEnv` step of greedy coverage (actions computed outside "
+                   "the timed call) in the held-out randomized world 10000 with N robots of "
+                   f"radius {RADIUS} m, `safety='barrier'` against `safety='none'`, same run."), "",
+              "| N | dynamics | step, none | step, barrier | ratio | steps filtered | unsolved |",
+              "|---:|---|---:|---:|---:|---:|---:|"]
+    for n, dynamics in ((4, "single_integrator"), (64, "single_integrator"), (64, "unicycle")):
+        runs = {mode: coverage_step(n, mode, dynamics) for mode in ("none", "barrier")}
+        steps = {}
+        for mode, (step, act, _) in runs.items():
+            def both(step=step, act=act) -> None:
+                act()
+                step()
+            steps[mode] = both
+        acts = {f"act {mode}": act for mode, (_, act, _) in runs.items()}
+        times = timed_interleaved({**steps, **acts}, args.seconds, args.repeats)
+        # Each timed call ran the policy too: take its own time off.
+        none_s = times["none"][0] - times["act none"][0]
+        barrier_s = times["barrier"][0] - times["act barrier"][0]
+        team = runs["barrier"][2].sim.team
+        taken = team.filtered_steps / max(1, runs["barrier"][2].sim.steps)
+        lines.append(f"| {n} | {dynamics} | {none_s * 1e6:.0f} µs | {barrier_s * 1e6:.0f} µs | "
+                     f"{barrier_s / none_s:.2f} | {taken:.1%} | {team.unsolved_steps} |")
         print(lines[-1], flush=True)
 
     lines += ["", (f"Collisions over {args.runs} runs of {args.steps} steps "
