@@ -41,7 +41,9 @@ class CoverageEnv(SimShell, gym.Env):
     uniform in Q from the seed.
 
     ## Episode End
-    Truncation at the horizon; no termination.
+    Truncation at the horizon. With failures (scenario fields ``failures``, ``failure_rate``) the
+    rows of failed robots keep their last values and their actions are ignored; the episode
+    terminates when no robot is left (one, under the marginal reward).
 
     ## Info
     ``time_cost`` (H_t), ``rms_response_time`` (sqrt(H_t/M)), per robot ``mass`` (N,),
@@ -50,7 +52,8 @@ class CoverageEnv(SimShell, gym.Env):
     covers) and ``accidents_reached`` (how many accidents robots reached during the last step;
     phase 2, with the scenario field ``accident_rate`` > 0; see the ParallelEnv's docs). Numbers
     and fixed-shape arrays only, the same keys at every step; the records themselves are in
-    ``env.unwrapped.accident_log``.
+    ``env.unwrapped.accident_log``. Real robots add ``collisions`` and ``min_separation`` (with
+    ``robot_radius`` > 0) and ``failed`` (N,) (with failures), as the ParallelEnv does.
 
     ## Errors
     As the ParallelEnv's: ``RuntimeError`` for ``step()`` before ``reset()`` or after the horizon,
@@ -95,7 +98,8 @@ class CoverageEnv(SimShell, gym.Env):
         if not self._started:
             if self.sim.stats is None:
                 raise RuntimeError("step() called before reset(): call env.reset() first")
-            raise RuntimeError("the episode is over (truncated at the horizon): call env.reset()")
+            raise RuntimeError("the episode is over (truncated at the horizon, or terminated with "
+                               "no robot left): call env.reset()")
         a = check_actions(as_action(action, "the team", (self.sim.n, 2)), self._names, self._bound)
         obs, rewards, truncated = self.sim.step(a)
         terminated = self.sim.team_lost

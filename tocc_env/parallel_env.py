@@ -68,6 +68,10 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     Per robot ``Box(-1, 1, (2,), float32)``: the velocity command as a fraction of v_i; its norm
     is clipped to 1 (‖u_i‖ ≤ v_i). With the scenario field ``saturate=False`` the box is unbounded
     (the paper's unsaturated controller). Actions outside the box, NaN or inf raise ``ValueError``.
+    Unicycles (``dynamics="unicycle"``, :mod:`tocc_env.unicycle`): the same box, read as (linear
+    speed fraction of v_i, turn rate fraction of ``max_turn_rate``), integrated as exact arcs.
+    With ``safety="barrier"`` a control-barrier filter (:mod:`tocc_env.safety`) changes the
+    commands as little as it must to keep the robots' bodies (``robot_radius``) apart.
 
     ## Observation Space
     Per robot a float32 vector of its local Voronoi-cell view, documented entry by entry in
@@ -91,7 +95,11 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     :class:`~tocc_env.scenarios.RandomizedFamily` draws a new world at every reset.
 
     ## Episode End
-    No termination; every agent is truncated at the horizon (``scenario.max_steps`` steps).
+    Every agent is truncated at the horizon (``scenario.max_steps`` steps). With failures (the
+    scenario fields ``failures`` and ``failure_rate``), a robot that fails during a step is
+    terminated in that step and leaves ``env.agents``: it stops where it is, leaves the partition
+    (the team re-covers), and must get no more actions. When none is left (one, under the
+    marginal reward), every remaining agent is terminated.
 
     ## Accidents (phase 2, off by default)
     With the scenario field ``accident_rate`` > 0 accidents arrive as a Poisson process at sites
@@ -110,13 +118,23 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     and fixed-shape arrays, with the same keys, shapes and dtypes from reset to the horizon, so
     that clients which turn infos into arrays (TorchRL's ``PettingZooWrapper``, BenchMARL) can
     read them; the :class:`~tocc_env.incidents.Accident` records are in ``env.accident_log``.
+    Real robots add, only where the scenario has them: ``collisions`` (pairs of robots closer than
+    2·``robot_radius`` now) and ``min_separation`` (the least clearance ‖p_i − p_j‖ − 2r, m,
+    capped at the side) with ``robot_radius`` > 0; ``failed`` with failures.
+
+    ## Limited sensing and communication
+    With ``sensing_radius`` or ``comm_radius`` set, each robot's observation holds only what it
+    senses and hears: its range-limited cell (:mod:`tocc_env.sensing`), the robots within
+    communication range, ψ within sensing range (see ``ObservationLayout``). Rewards, H_t and
+    the infos stay the true, global ones.
 
     ## Errors
     ``step()`` before ``reset()`` or after the horizon, and ``state()``, ``render()`` or
     ``add_accident()`` before ``reset()``: ``RuntimeError``. Actions with NaN, inf, outside the box
     or of the wrong shape: ``ValueError``, and non-numbers ``TypeError``, naming the robot; a
     missing or unknown agent: ``ValueError``; reset options that are not a dict: ``TypeError``;
-    start positions outside Q, of the wrong shape or not finite: ``ValueError``. A refused call
+    start positions outside Q, of the wrong shape or not finite: ``ValueError``; an action for a
+    robot that has failed: ``ValueError`` naming it. A refused call
     changes nothing: the env's state and random stream are as before it.
 
     ## Arguments
