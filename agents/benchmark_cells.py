@@ -5,6 +5,12 @@ A *cell* is one episode: (policy, scenario, start seed). A policy name is an ana
 checkpoint made elsewhere (:mod:`agents.checkpoints`), which loads only when trusted. A name that is
 none of these is an error naming the allowed ones: a script asking for a policy must not get a
 benchmark without it.
+
+A scenario name is a base (``paper``, ``randomized-<seed>[-n<N>]``) with optional real-robot
+modifiers after ``+`` (``paper+r1+barrier``, see :func:`scenario_by_name`); such scenarios form
+the group ``"robots"``. A cell that a policy or a scenario refuses (the planner on failures, the
+unsaturated fixed-time controller on unicycles, accidents on unicycles) is left out with a note,
+not run as an error.
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from tocc_env.policy import Policy, RandomPolicy, StillPolicy
 from tocc_env.scenario import Scenario
@@ -36,6 +44,16 @@ SCENARIO_CHANGES: dict[str, dict[str, Any]] = {"fixed_time_paper": {"saturate": 
 ROW_FORMAT = 1
 ACCIDENT_SUFFIX = "+accidents"
 DEFAULT_HELDOUT = 4
+# Real-robot variants (scenario_by_name's modifiers): their own group, compared with their base.
+ROBOT_GROUP = "robots"
+ROBOT_SCENARIOS = ("paper+unicycle", "paper+r1", "paper+r1+barrier", "paper+range", "paper+fail30",
+                   "randomized-10000-n32+r1", "randomized-10000-n32+r1+barrier")
+# What the "range" modifier sets: sensing and communication radii, m.
+RANGE_SENSING, RANGE_COMM = 15.0, 30.0
+ROBOT_MODIFIERS = ("unicycle", "r<radius>", "barrier", "range", "sense<R>", "comm<r>", "fail<t>")
+# Scenario fields the modifiers set (rows of scenarios with any of them carry the robot columns).
+ROBOT_FIELDS = ("dynamics", "max_turn_rate", "robot_radius", "safety", "sensing_radius",
+                "comm_radius", "failures", "failure_rate")
 _BUILTIN: dict[str, Callable[[Scenario], Policy]] = {"random": RandomPolicy, "still": StillPolicy}
 
 
@@ -68,11 +86,11 @@ class Cell:
 
 
 _RANDOMIZED = re.compile(r"randomized-(?P<seed>[0-9]+)(?:-n(?P<n>[0-9]+))?")
+_NUMBER = r"(?P<x>[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
+_VALUED = {kind: re.compile(kind + _NUMBER) for kind in ("r", "sense", "comm", "fail")}
 
 
-def scenario_by_name(name: str) -> tuple[str, Scenario]:
-    """``"paper"``, ``"randomized-<seed>"`` or ``"randomized-<seed>-n<N>"`` (a randomized world
-    drawn from that seed with a team of N robots: large teams can be benchmarked) → (scenario group, scenario)."""
+def _base_scenario(name: str) -> tuple[str, Scenario]:
     if name == "paper":
         return "paper", paper()
     match = _RANDOMIZED.fullmatch(name)
@@ -84,7 +102,84 @@ def scenario_by_name(name: str) -> tuple[str, Scenario]:
             raise ValueError(f"benchmark scenario {name!r}: a team needs at least 1 robot")
         return group, randomized(seed, n_robots=None if n is None else int(n))
     raise ValueError(f"unknown benchmark scenario {name!r}: use 'paper', 'randomized-<seed>' or "
-                     f"'randomized-<seed>-n<N>' (held-out seeds are ≥ {HELDOUT_SEED_BASE})")
+                     f"'randomized-<seed>-n<N>' (held-out seeds are ≥ {HELDOUT_SEED_BASE}), "
+                     f"optionally with real-robot modifiers after '+' "
+                     f"({', '.join(ROBOT_MODIFIERS)})")
+
+
+def _modifier(name: str, text: str, base: Scenario) -> dict[str, Any]:
+    """The scenario fields one modifier sets."""
+    if text == "unicycle":
+        return {"dynamics": "unicycle"}
+    if text == "barrier":
+        return {"safety": "barrier"}
+    if text == "range":
+        return {"sensing_radius": RANGE_SENSING, "comm_radius": RANGE_COMM}
+    for kind, pattern in _VALUED.items():
+        match = pattern.fullmatch(text)
+        if match:
+            value = float(match["x"])
+            if kind == "r":
+                return {"robot_radius": value}
+            if kind == "fail":
+                # The fastest robot (the first of equals): the failure that costs the most cover.
+                return {"failures": ((value, int(np.argmax(base.speeds_array))),)}
+            return {f"{'sensing' if kind == 'sense' else 'comm'}_radius": value}
+    raise ValueError(f"benchmark scenario {name!r}: unknown modifier {text!r}; allowed modifiers "
+                     f"(after '+', any order, each at most once): {', '.join(ROBOT_MODIFIERS)}, "
+                     f"e.g. 'paper+r1+barrier', 'paper+fail30', 'paper+sense20+comm40'")
+
+
+def robot_modifiers(name: str) -> tuple[str, list[str]]:
+    """``(base name, modifiers)`` of a scenario name: ``"paper+r1+barrier"`` → ``("paper",
+    ["r1", "barrier"])`` (the modifiers are not checked here)."""
+    base, *mods = name.split("+")
+    return base, mods
+
+
+def scenario_by_name(name: str) -> tuple[str, Scenario]:
+    """``"paper"``, ``"randomized-<seed>"`` or ``"randomized-<seed>-n<N>"`` (a randomized world
+    drawn from that seed with a team of N robots: large teams can be benchmarked) → (scenario group, scenario).
+
+    Real-robot modifiers may follow the base, each after a ``+`` (any order, each at most once);
+    the scenario then belongs to the group ``"robots"`` (:data:`ROBOT_GROUP`):
+
+    - ``unicycle``: ``dynamics="unicycle"``;
+    - ``r<radius>``: ``robot_radius`` in m (``r1``, ``r0.5``);
+    - ``barrier``: ``safety="barrier"`` (needs ``r<radius>``);
+    - ``range``: ``sensing_radius=15``, ``comm_radius=30`` m; ``sense<R>`` / ``comm<r>`` set one;
+    - ``fail<t>``: the fastest robot (the first of equal top speeds) fails at ``t`` s.
+
+    E.g. ``paper+r1+barrier``, ``paper+fail30``, ``randomized-10000-n32+r1``. An unknown or
+    repeated modifier, or a combination the scenario refuses, raises ``ValueError``.
+    """
+    base_name, mods = robot_modifiers(name)
+    group, scenario = _base_scenario(base_name)
+    if not mods:
+        return group, scenario
+    changes: dict[str, Any] = {}
+    seen: dict[str, str] = {}
+    for text in mods:
+        fields = _modifier(name, text, scenario)
+        clash = [seen[f] for f in fields if f in seen]
+        if clash:
+            raise ValueError(f"benchmark scenario {name!r}: modifier {text!r} sets what "
+                             f"{clash[0]!r} already set; give each modifier at most once")
+        seen.update(dict.fromkeys(fields, text))
+        changes.update(fields)
+    if changes.get("safety") == "barrier" and "robot_radius" not in changes:
+        raise ValueError(f"benchmark scenario {name!r}: 'barrier' keeps robots 2·radius apart and "
+                         f"needs a radius modifier 'r<radius>' too, e.g. {base_name}+r1+barrier")
+    try:
+        return ROBOT_GROUP, scenario.replace(**changes)
+    except ValueError as exc:
+        raise ValueError(f"benchmark scenario {name!r}: {exc}") from None
+
+
+def has_robot_fields(scenario: Scenario) -> bool:
+    """Whether ``scenario`` sets any real-robot field away from its default (its rows then carry
+    the robot columns: collisions, separation, filter and failure counts)."""
+    return any(f in scenario.to_dict() for f in ROBOT_FIELDS)
 
 
 def default_scenarios(heldout: int = DEFAULT_HELDOUT) -> list[str]:
@@ -182,23 +277,51 @@ def build_policy(name: str, scenario: Scenario, *, trust: bool = False) -> Polic
 
 def make_cells(policies: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], *,
                accident_rate: float = 0.0, overrides: dict[str, Any] | None = None,
-               trust_checkpoints: bool = False) -> list[Cell]:
+               trust_checkpoints: bool = False,
+               skipped: list[tuple[str, str, str]] | None = None) -> list[Cell]:
     """Every (policy, scenario, seed); with ``accident_rate`` > 0 each scenario also gets an
     accident variant ``<name>+accidents`` (same start seeds). Unknown names raise ``ValueError``
-    (see :func:`check_policy_names`)."""
+    (see :func:`check_policy_names`).
+
+    A real-robot scenario may refuse a variant: unicycles take no accidents, and the unsaturated
+    ``fixed_time_paper`` cannot drive unicycles. Those (policy, scenario) pairs are left out with a
+    note on stderr, and appended to ``skipped`` as (policy or "*", scenario name, why) when given.
+    """
     if accident_rate < 0 or not math.isfinite(accident_rate):
         raise ValueError(f"accident_rate must be a finite rate ≥ 0 (1/s), got {accident_rate}")
     if len(set(seeds)) != len(seeds) or not seeds:
         raise ValueError(f"seeds must be distinct and non-empty, got {list(seeds)}")
     check_policy_names(policies, trust_checkpoints=trust_checkpoints)
+    notes: list[tuple[str, str, str]] = []
     variants: list[tuple[str, str, Scenario]] = []
     for name in scenarios:
         group, base = scenario_by_name(name)
         base = base.replace(**(overrides or {}))
         variants.append((name, group, base))
         if accident_rate > 0:
-            variants.append((name + ACCIDENT_SUFFIX, group, base.replace(accident_rate=accident_rate)))
+            try:
+                variants.append((name + ACCIDENT_SUFFIX, group,
+                                 base.replace(accident_rate=accident_rate)))
+            except ValueError as exc:
+                if not has_robot_fields(base):
+                    raise
+                notes.append(("*", name + ACCIDENT_SUFFIX, str(exc)))
     models = {p: model_fingerprint(p) for p in policies}
-    return [Cell(p, name, group, sc.replace(**SCENARIO_CHANGES.get(p, {})), int(seed), models[p],
-                 trust_checkpoints)
-            for p in policies for name, group, sc in variants for seed in seeds]
+    cells = []
+    for p in policies:
+        for name, group, sc in variants:
+            try:
+                changed = sc.replace(**SCENARIO_CHANGES.get(p, {}))
+            except ValueError as exc:
+                if not has_robot_fields(sc):
+                    raise
+                notes.append((p, name, str(exc)))
+                continue
+            cells += [Cell(p, name, group, changed, int(seed), models[p], trust_checkpoints)
+                      for seed in seeds]
+    for policy, name, why in notes:
+        who = "every policy" if policy == "*" else policy
+        print(f"note: {name} left out for {who}: {why}", file=sys.stderr)
+    if skipped is not None:
+        skipped += notes
+    return cells

@@ -19,11 +19,12 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import tocc_env
-from agents.benchmark_cells import SCENARIO_CHANGES, Cell, build_policy
+from agents.benchmark_cells import SCENARIO_CHANGES, Cell, build_policy, has_robot_fields
+from agents.recovery import failure_recovery
 from tocc_env._io import atomic_write
 from tocc_env.incidents import summarize
 from tocc_env.policy import Policy, StillPolicy
-from tocc_env.rollout import run_episode
+from tocc_env.rollout import Episode, run_episode
 from tocc_env.scenarios import paper
 
 TRACE_POINTS = 120
@@ -59,15 +60,50 @@ def cell_policy(cell: Cell) -> Policy:
     return policy
 
 
+class PolicyRefused(Exception):
+    """A policy that cannot act on a real-robot scenario (the planner on failures): its cells are
+    left out with a note, not counted as failures."""
+
+
+def robot_columns(ep: Episode, cell: Cell) -> dict[str, Any]:
+    """The row entries of a real-robot scenario: ``collision_steps`` (steps after which ≥ 1 pair
+    of robots overlaps), ``min_separation`` (the episode's least clearance after a step, m; None
+    without a radius), ``unsolved_filter_steps`` and ``filtered_steps`` (barrier filter); with
+    failures also ``failure_time``, ``failure_jump`` and ``recovery_time`` (see
+    :func:`agents.recovery.failure_recovery`; None when no robot failed in the episode, and for
+    accident episodes, where dispatched robots leave the partition too)."""
+    sc = cell.scenario
+    sized = sc.robot_radius > 0 and ep.steps > 0
+    out: dict[str, Any] = {
+        "collision_steps": int((ep.collisions[1:] > 0).sum()) if sized else 0,
+        "min_separation": float(ep.min_separation[1:].min()) if sized else None,
+        "unsolved_filter_steps": ep.unsolved_filter_steps, "filtered_steps": ep.filtered_steps,
+    }
+    if sc.may_fail:
+        failed = bool((ep.failure_times <= ep.times[-1]).any())
+        recovery = (failure_recovery(ep, sc) if failed and sc.accident_rate == 0 else None)
+        out["failure_time"] = (float(ep.failure_times.min()) if failed else None)
+        out["failure_jump"] = None if recovery is None else recovery["jump"]
+        out["recovery_time"] = None if recovery is None else recovery["recovery_time"]
+    return out
+
+
 def run_cell(cell: Cell) -> dict[str, Any]:
-    """Run one cell and return its row (JSON-safe)."""
-    policy = cell_policy(cell)
+    """Run one cell and return its row (JSON-safe). A policy that refuses a real-robot scenario
+    (``ValueError`` when built for it) raises :class:`PolicyRefused`."""
+    robots = has_robot_fields(cell.scenario)
+    try:
+        policy = cell_policy(cell)
+    except ValueError as exc:
+        if not robots:
+            raise
+        raise PolicyRefused(f"{cell.policy} refuses {cell.scenario_name}: {exc}") from exc
     env = tocc_env.parallel_env(cell.scenario, **observation_options(policy))
     ep = run_episode(env, policy, seed=cell.seed)
     env.close()
     stride = max(1, ep.steps // TRACE_POINTS)
     accidents = summarize(ep.accident_log)
-    return {
+    row = {
         "policy": cell.policy, "scenario": cell.scenario_name, "group": cell.group,
         "seed": cell.seed, "config": cell.config, "n_robots": cell.scenario.n_robots,
         "horizon": cell.scenario.horizon, "accident_rate": cell.scenario.accident_rate,
@@ -85,6 +121,9 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         "trace_time": ep.times[::stride].round(4).tolist(),
         "trace_time_cost": ep.time_cost[::stride].round(3).tolist(),
     }
+    if robots:   # rows of ideal-point scenarios stay as they were
+        row.update(robot_columns(ep, cell))
+    return row
 
 
 def _warm_up() -> None:
@@ -171,7 +210,8 @@ def _row_key(row: dict[str, Any]) -> tuple[str, str, int]:
 @dataclass
 class BenchmarkResult:
     """What a benchmark run produced: ``rows`` of the requested cells (finished ones), how many
-    were computed now or reused, the cells that failed with their error, and the files written."""
+    were computed now or reused, the cells that failed with their error, and the files written;
+    ``skipped``: the cells a policy refused (a real-robot scenario it cannot act on), with why."""
 
     rows: list[dict[str, Any]]
     computed: int
@@ -179,6 +219,7 @@ class BenchmarkResult:
     failures: list[tuple[tuple[str, str, int], str]] = field(default_factory=list)
     table: str = ""
     files: dict[str, Path] = field(default_factory=dict)
+    skipped: list[tuple[tuple[str, str, int], str]] = field(default_factory=list)
 
 
 def check_buildable(cells: Sequence[Cell]) -> None:
@@ -216,6 +257,11 @@ def run_cells(cells: Sequence[Cell], results_path: Path, *, workers: int = 1,
         for cell, row, error in execute(run_cell, pending, workers):
             bar.set_postfix_str(f"{cell.policy} · {cell.scenario_name} · seed {cell.seed}")
             bar.update()
+            if row is None and error.startswith(f"{PolicyRefused.__name__}: "):
+                result.skipped.append((cell.key, error))
+                if not any(k[:2] == cell.key[:2] for k, _ in result.skipped[:-1]):
+                    tqdm.write(f"note: left out: {error.partition(': ')[2]}", file=sys.stderr)
+                continue
             if row is None:
                 result.failures.append((cell.key, error))
                 tqdm.write(f"error: {cell.policy} on {cell.scenario_name} seed {cell.seed}: {error}",

@@ -2,7 +2,9 @@
 
 :func:`summarize_groups` computes the summary once (mean ± std per policy and scenario group, the
 ratio to fixed-time paired by scenario and seed, pooled response times); :func:`format_table`
-writes it as Markdown and :mod:`agents.report` as a sortable HTML table.
+writes it as Markdown and :mod:`agents.report` as a sortable HTML table. Runs with real-robot
+scenarios (group ``"robots"``) get one more table, :func:`summarize_robots`: each variant against
+its base scenario (collisions, separation, the safety filter, failures and recovery).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from agents.benchmark_cells import (
     GAP_TO,
     HELDOUT_SEED_BASE,
     REFERENCE_POLICY,
+    ROBOT_GROUP,
+    robot_modifiers,
 )
 from agents.benchmark_run import write_atomic
 from tocc_env.incidents import Accident, summarize
@@ -63,8 +67,11 @@ class GroupSummary:
 
 
 def rows_to_csv(rows: list[dict[str, Any]]) -> str:
-    """The rows as CSV, without the per-episode lists (traces, response times)."""
-    columns = [k for k in (rows[0] if rows else {}) if not isinstance(rows[0][k], list)]
+    """The rows as CSV, without the per-episode lists (traces, response times); the columns are
+    every row's keys in order of first appearance (real-robot rows add theirs; others leave them
+    empty)."""
+    columns = [k for k in dict.fromkeys(k for r in rows for k in r)
+               if not any(isinstance(r.get(k), list) for r in rows)]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
@@ -160,6 +167,136 @@ def summarize_groups(rows: list[dict[str, Any]]) -> list[GroupSummary]:
     return summaries
 
 
+# ---- real robots -------------------------------------------------------------------------------
+ROBOT_COLUMNS = ("policy", "scenario", "n", "ΣH̄_t", "H̄_t", "÷ base", "÷ no barrier",
+                 "collision steps",
+                 "min sep. m", "unsolved filter steps", "filtered steps", "failure jump",
+                 "recovery s")
+
+
+@dataclass(frozen=True)
+class RobotSummary:
+    """The real-robot table: one line per (policy, scenario) of the ``robots`` group, texts and
+    values as in :class:`SummaryLine` (one per :data:`ROBOT_COLUMNS` entry); ``missing`` lists
+    the (policy, scenario) pairs of the run with no row there (refused or failed)."""
+
+    lines: tuple[SummaryLine, ...]
+    missing: tuple[tuple[str, str], ...] = ()
+
+
+def _total(values: list[Any], digits: int = 0) -> tuple[str, float | None]:
+    if not values or any(v is None for v in values):
+        return "—", None
+    total = float(sum(values))
+    return f"{total:.{digits}f}", total
+
+
+def _paired_ratio(policy: str, other: str | None, mine: list[dict[str, Any]],
+                  means: dict[tuple[str, str, int], float]) -> tuple[str, float | None]:
+    """ΣH̄_t of ``mine`` ÷ ΣH̄_t of the same policy on scenario ``other``, over the seeds both ran."""
+    paired = [r for r in mine if (policy, other, r["seed"]) in means]
+    if other is None or not paired:
+        return "—", None
+    ratio = (sum(r["mean_time_cost"] for r in paired)
+             / sum(means[(policy, other, r["seed"])] for r in paired))
+    return f"{ratio:.3f}", ratio
+
+
+def _without_barrier(name: str) -> str | None:
+    """The name of the same scenario without its ``barrier`` modifier (None if it has none)."""
+    base, mods = robot_modifiers(name)
+    if "barrier" not in mods:
+        return None
+    return "+".join([base, *(m for m in mods if m != "barrier")])
+
+
+def _robot_line(policy: str, name: str, mine: list[dict[str, Any]],
+                means_of: dict[tuple[str, str, int], float]) -> SummaryLine:
+    means = [r["mean_time_cost"] for r in mine]
+    digits = _digits(means)
+    ratio_cell = _paired_ratio(policy, robot_modifiers(name)[0], mine, means_of)
+    filter_cell = _paired_ratio(policy, _without_barrier(name), mine, means_of)
+    seps = [r["min_separation"] for r in mine if r.get("min_separation") is not None]
+    jumps = [r["failure_jump"] for r in mine if r.get("failure_jump") is not None]
+    failed = [r for r in mine if r.get("failure_time") is not None and r.get("failure_jump")
+              is not None]
+    recovered = [r["recovery_time"] for r in failed if r.get("recovery_time") is not None]
+    if failed:
+        mean = float(np.mean(recovered)) if recovered else None
+        recovery = (f"{mean:.2f} ({len(recovered)}/{len(failed)})" if recovered
+                    else f"never (0/{len(failed)})", mean)
+    else:
+        recovery = ("—", None)
+    cells = [(policy, policy), (name, name), (str(len(mine)), float(len(mine))),
+             (f"{sum(means):.{digits}f}", float(sum(means))), _mean_std(means, digits), ratio_cell,
+             filter_cell,
+             _total([r.get("collision_steps") for r in mine]),
+             (f"{min(seps):.2f}", float(min(seps))) if seps else ("—", None),
+             _total([r.get("unsolved_filter_steps") for r in mine]),
+             _total([r.get("filtered_steps") for r in mine]),
+             (f"{100 * np.mean(jumps):+.1f} %", float(np.mean(jumps))) if jumps else ("—", None),
+             recovery]
+    return SummaryLine(policy, tuple(t for t, _ in cells), tuple(v for _, v in cells))
+
+
+def summarize_robots(rows: list[dict[str, Any]]) -> RobotSummary | None:
+    """The real-robot table over the accident-free rows of the ``robots`` group (None without
+    any): per (policy, scenario) ΣH̄_t and mean ± std over seeds, ΣH̄_t ÷ the same policy's ΣH̄_t
+    on the base scenario (the name before the first ``+``) over the seeds both ran, the same ÷
+    the scenario without its ``barrier`` modifier (what the safety filter costs), collision
+    steps summed, the least separation, filter steps summed, the mean jump of H_t at the first
+    failure and the mean recovery time (over the episodes that recovered, with how many did)."""
+    phase1, _ = _split(rows)
+    mine = [r for r in phase1 if r["group"] == ROBOT_GROUP]
+    if not mine:
+        return None
+    means_of = {(r["policy"], r["scenario"], r["seed"]): r["mean_time_cost"] for r in phase1}
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in mine))
+    lines, missing = [], []
+    for policy in policies:
+        for name in scenarios:
+            these = [r for r in mine if r["policy"] == policy and r["scenario"] == name]
+            if these:
+                lines.append(_robot_line(policy, name, these, means_of))
+            else:
+                missing.append((policy, name))
+    return RobotSummary(tuple(lines), tuple(missing))
+
+
+def robot_notes(summary: RobotSummary) -> list[str]:
+    """What the real-robot table's columns mean (and which pairs have no row)."""
+    notes = [
+        ("real robots: ÷ base is ΣH̄_t on the variant ÷ ΣH̄_t of the same policy on its base "
+         "scenario (the name before the first '+': paper+r1+barrier ÷ paper) over the start "
+         "seeds both ran (robots with a radius start ≥ 2r apart, so where a start of the base "
+         "has a closer pair the variant starts elsewhere); ÷ no barrier: the same against the "
+         "scenario without '+barrier' (paper+r1+barrier ÷ paper+r1: same starts, so this is what "
+         "the safety filter costs); collision steps: steps after which some pair of robots was "
+         "closer than 2·radius, summed over episodes; min sep.: the least clearance "
+         "‖p_i − p_j‖ − 2r after a "
+         "step (negative: overlap); unsolved / filtered filter steps: steps in which the barrier "
+         "filter's QP failed / changed a command, summed; failure jump: H_t just after ÷ just "
+         "before the first failure − 1, mean; recovery s: mean time from the failure until H_t is "
+         "within 5 % of the local optimum of its basin (the generalized Lloyd map from the "
+         "survivors' positions, density frozen, sampled every 0.25 s; agents/recovery.py), "
+         "over the episodes that recovered (recovered/failed).")]
+    if summary.missing:
+        notes.append("no rows on a real-robot scenario (the policy refuses it, or its cells "
+                     "failed): " + ", ".join(f"{p} on {s}" for p, s in summary.missing) + ".")
+    return notes
+
+
+def format_robot_table(summary: RobotSummary) -> list[str]:
+    """The real-robot table as Markdown lines (a section of :func:`format_table`)."""
+    lines = [f"## {ROBOT_GROUP}: real-robot variants against their base scenario", "",
+             "| " + " | ".join(ROBOT_COLUMNS) + " |",
+             "|---|---" + "|---:" * (len(ROBOT_COLUMNS) - 2) + "|"]
+    lines += ["| " + " | ".join(line.texts) + " |" for line in summary.lines]
+    lines.append("")
+    return lines
+
+
 def table_notes(rows: list[dict[str, Any]], *, accident_rate: float, workers: int = 1) -> list[str]:
     """The notes under the table: what each column means and which policies reached no accident."""
     _, phase2 = _split(rows)
@@ -190,6 +327,9 @@ def table_notes(rows: list[dict[str, Any]], *, accident_rate: float, workers: in
                           if not any(r["accidents_reached"] for r in phase2 if r["policy"] == p)})
         if missing:
             notes.append(f"no accident was reached in the accident episodes of: {', '.join(missing)}.")
+    robots = summarize_robots(rows)
+    if robots is not None:
+        notes += robot_notes(robots)
     return notes
 
 
@@ -201,6 +341,9 @@ def format_table(rows: list[dict[str, Any]], *, accident_rate: float, workers: i
                   "|---" + "|---:" * (len(COLUMNS) - 1) + "|"]
         lines += ["| " + " | ".join(line.texts) + " |" for line in summary.lines]
         lines.append("")
+    robots = summarize_robots(rows)
+    if robots is not None:
+        lines += format_robot_table(robots)
     lines.append("Notes:")
     lines += [f"- {note}" for note in table_notes(rows, accident_rate=accident_rate,
                                                     workers=workers)]
