@@ -50,6 +50,7 @@ from agents.benchmark_cells import (
     DEFAULT_HELDOUT,
     HELDOUT_SEED_BASE,
     REFERENCE_POLICY,
+    ROBOT_SCENARIOS,
     ROW_FORMAT,
     Cell,
     build_policy,
@@ -75,6 +76,7 @@ from agents.benchmark_tables import (
     plot_time_cost,
     rows_to_csv,
     summarize_groups,
+    summarize_robots,
     table_notes,
 )
 from agents.report import write_report
@@ -136,7 +138,8 @@ def _write_report(result: BenchmarkResult, cells: Sequence[Cell], out: Path, *,
     figures = {"Time cost H_t over the episode": result.files["plot"]} if "plot" in result.files \
         else {}
     result.files["report"] = write_report(
-        out / "index.html", result.rows, summarize_groups(result.rows),
+        out / "index.html", result.rows,
+        [*summarize_groups(result.rows), *filter(None, [summarize_robots(result.rows)])],
         table_notes(result.rows, accident_rate=accident_rate, workers=workers), figures=figures,
         gifs={p: gifs.get(p) for p in on_paper},
         files={"table.md": result.files["table"], "results.csv": result.files["csv"],
@@ -168,7 +171,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heldout", type=int, default=DEFAULT_HELDOUT, metavar="K",
                         help=f"held-out randomized scenarios (default {DEFAULT_HELDOUT})")
     parser.add_argument("--scenarios", nargs="+", metavar="NAME",
-                        help="explicit scenarios: paper, randomized-<seed> (overrides --heldout)")
+                        help="explicit scenarios: paper, randomized-<seed>[-n<N>], each "
+                        "optionally with real-robot modifiers: +unicycle, +r<radius>, +barrier, "
+                        "+range, +sense<R>, +comm<r>, +fail<t> (e.g. paper+r1+barrier); "
+                        "--robots adds the robots group (overrides --heldout)")
+    parser.add_argument("--robots", action="store_true",
+                        help="also run the real-robot scenarios: " + ", ".join(ROBOT_SCENARIOS))
     parser.add_argument("--accident-rate", type=float, default=DEFAULT_ACCIDENT_RATE, metavar="R",
                         help="accidents per second in the response-time episodes; 0 skips them "
                         f"(default {DEFAULT_ACCIDENT_RATE})")
@@ -188,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_benchmark(
             args.policies or default_policies(),
-            args.scenarios or default_scenarios(args.heldout),
+            [*(args.scenarios or default_scenarios(args.heldout)),
+             *(ROBOT_SCENARIOS if args.robots else [])],
             args.seeds if args.seeds else list(range(args.episodes)), args.out,
             accident_rate=args.accident_rate,
             overrides={"horizon": args.horizon} if args.horizon else None,

@@ -18,7 +18,13 @@ from typing import Any
 
 from agents.benchmark_cells import is_checkpoint_name, model_fingerprint, shipped_agents
 from agents.benchmark_run import write_atomic
-from agents.benchmark_tables import COLUMNS, GroupSummary
+from agents.benchmark_tables import (
+    COLUMNS,
+    ROBOT_COLUMNS,
+    ROBOT_GROUP,
+    GroupSummary,
+    RobotSummary,
+)
 
 _MIME = {".png": "image/png", ".gif": "image/gif"}
 
@@ -103,14 +109,19 @@ def _value(value: float | str | None) -> str:
     return "" if value is None else html.escape(repr(value) if isinstance(value, float) else value)
 
 
-def _table(summary: GroupSummary) -> str:
-    head = "".join(f'<th scope="col" title="sort">{html.escape(c)}</th>' for c in COLUMNS)
+def _table(summary: GroupSummary | RobotSummary) -> str:
+    robots = isinstance(summary, RobotSummary)
+    columns = ROBOT_COLUMNS if robots else COLUMNS
+    title = f"{ROBOT_GROUP}: real-robot variants against their base scenario" if robots \
+        else summary.title
+    group = ROBOT_GROUP if robots else summary.group
+    head = "".join(f'<th scope="col" title="sort">{html.escape(c)}</th>' for c in columns)
     body = "\n".join(
         "<tr>" + "".join(f'<td data-value="{_value(v)}">{html.escape(t)}</td>'
                          for t, v in zip(line.texts, line.values, strict=True)) + "</tr>"
         for line in summary.lines)
-    return (f'<h2>{html.escape(summary.title)}</h2>\n<div class="scroll">'
-            f'<table class="sortable" data-group="{html.escape(summary.group)}">'
+    return (f'<h2>{html.escape(title)}</h2>\n<div class="scroll">'
+            f'<table class="sortable" data-group="{html.escape(group)}">'
             f"<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody></table></div>")
 
 
@@ -125,7 +136,8 @@ def _gif_caption(policy: str, rows: Sequence[Mapping[str, Any]], page_dir: Path)
     return text
 
 
-def render_report(rows: Sequence[Mapping[str, Any]], summaries: Sequence[GroupSummary],
+def render_report(rows: Sequence[Mapping[str, Any]],
+                  summaries: Sequence[GroupSummary | RobotSummary],
                   notes: Sequence[str], page_dir: Path, *, figures: Mapping[str, Path],
                   gifs: Mapping[str, Path | None], files: Mapping[str, Path]) -> str:
     """The page's HTML: ``figures`` {caption: PNG}, ``gifs`` {policy: GIF or None when it could
@@ -175,7 +187,8 @@ def render_report(rows: Sequence[Mapping[str, Any]], summaries: Sequence[GroupSu
     return "\n".join(parts)
 
 
-def write_report(path: Path, rows: Sequence[Mapping[str, Any]], summaries: Sequence[GroupSummary],
+def write_report(path: Path, rows: Sequence[Mapping[str, Any]],
+                 summaries: Sequence[GroupSummary | RobotSummary],
                  notes: Sequence[str], *, figures: Mapping[str, Path],
                  gifs: Mapping[str, Path | None], files: Mapping[str, Path]) -> Path:
     """Write the page (see :func:`render_report`) to ``path`` atomically; return the path."""

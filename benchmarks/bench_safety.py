@@ -97,27 +97,38 @@ def env_step(n: int):
     return step
 
 
-def coverage_step(n: int, safety_mode: str, dynamics: str = "single_integrator"):
-    """One ParallelEnv step of greedy coverage in a randomized world of n robots of radius 1 m,
-    with the scenario's ``safety`` as given (the filter inside the env, as users run it). The
-    greedy actions are computed outside the timed call, from the last observations."""
+def coverage_steps(n: int, dynamics: str, steps: int, rounds: int) -> dict[str, float]:
+    """Median seconds per ``ParallelEnv.step`` of greedy coverage in the randomized world 10000
+    with n robots of radius 1 m, for ``safety="none"`` and ``"barrier"``: the two envs step in
+    turn, ``steps`` steps a round, and only ``env.step`` is timed (the greedy actions are
+    computed outside it), so a change of the machine's load falls on both alike."""
+    import statistics
+    import time
+
     from baselines import GreedyCentroidController
-    sc = scenarios.randomized(10_000, n_robots=n, robot_radius=RADIUS, safety=safety_mode,
-                              dynamics=dynamics)
-    env = tocc_env.parallel_env(sc)
-    policy = GreedyCentroidController(sc)
-    state = {"obs": env.reset(seed=0)[0]}
-
-    def step() -> None:
-        if not env.agents:
-            state["obs"] = env.reset()[0]
-        state["obs"] = env.step(state["actions"])[0]
-
-    def act() -> None:
-        state["actions"] = policy(state["obs"])
-
-    act()
-    return step, act, env
+    envs, policies, obs, samples = {}, {}, {}, {}
+    for mode in ("none", "barrier"):
+        sc = scenarios.randomized(10_000, n_robots=n, robot_radius=RADIUS, safety=mode,
+                                  dynamics=dynamics)
+        envs[mode], policies[mode] = tocc_env.parallel_env(sc), GreedyCentroidController(sc)
+        obs[mode] = envs[mode].reset(seed=0)[0]
+        samples[mode] = []
+    for _ in range(rounds):
+        for mode, env in envs.items():
+            spent = 0.0
+            for _ in range(steps):
+                if not env.agents:
+                    obs[mode] = env.reset()[0]
+                actions = policies[mode](obs[mode])
+                t0 = time.perf_counter()
+                obs[mode] = env.step(actions)[0]
+                spent += time.perf_counter() - t0
+            samples[mode].append(spent / steps)
+    team = envs["barrier"].sim.team
+    return {"none": statistics.median(samples["none"]),
+            "barrier": statistics.median(samples["barrier"]),
+            "filtered": team.filtered_steps / max(1, envs["barrier"].sim.steps),
+            "unsolved": team.unsolved_steps}
 
 
 def conflict_counts(f: BarrierFilter, cases) -> tuple[float, float, float, float]:
@@ -225,28 +236,17 @@ def main() -> None:
                      f"{calls:.3f} | {unsolved:.0f} |")
         print(lines[-1], flush=True)
 
-    lines += ["", ("In the env: a `ParallelEnv` step of greedy coverage (actions computed outside "
-                   "the timed call) in the held-out randomized world 10000 with N robots of "
-                   f"radius {RADIUS} m, `safety='barrier'` against `safety='none'`, same run."), "",
+    lines += ["", ("In the env: `ParallelEnv.step` alone (greedy coverage actions computed "
+                   "outside the timed call) in the held-out randomized world 10000 with N robots "
+                   f"of radius {RADIUS} m, `safety='barrier'` against `safety='none'`, stepped in "
+                   "turn in one run; medians of the rounds."), "",
               "| N | dynamics | step, none | step, barrier | ratio | steps filtered | unsolved |",
               "|---:|---|---:|---:|---:|---:|---:|"]
     for n, dynamics in ((4, "single_integrator"), (64, "single_integrator"), (64, "unicycle")):
-        runs = {mode: coverage_step(n, mode, dynamics) for mode in ("none", "barrier")}
-        steps = {}
-        for mode, (step, act, _) in runs.items():
-            def both(step=step, act=act) -> None:
-                act()
-                step()
-            steps[mode] = both
-        acts = {f"act {mode}": act for mode, (_, act, _) in runs.items()}
-        times = timed_interleaved({**steps, **acts}, args.seconds, args.repeats)
-        # Each timed call ran the policy too: take its own time off.
-        none_s = times["none"][0] - times["act none"][0]
-        barrier_s = times["barrier"][0] - times["act barrier"][0]
-        team = runs["barrier"][2].sim.team
-        taken = team.filtered_steps / max(1, runs["barrier"][2].sim.steps)
-        lines.append(f"| {n} | {dynamics} | {none_s * 1e6:.0f} µs | {barrier_s * 1e6:.0f} µs | "
-                     f"{barrier_s / none_s:.2f} | {taken:.1%} | {team.unsolved_steps} |")
+        got = coverage_steps(n, dynamics, steps=200, rounds=max(3, args.repeats))
+        lines.append(f"| {n} | {dynamics} | {got['none'] * 1e6:.0f} µs | "
+                     f"{got['barrier'] * 1e6:.0f} µs | {got['barrier'] / got['none']:.2f} | "
+                     f"{got['filtered']:.1%} | {got['unsolved']} |")
         print(lines[-1], flush=True)
 
     lines += ["", (f"Collisions over {args.runs} runs of {args.steps} steps "
