@@ -249,3 +249,18 @@ def test_vector_env_runs_real_robots_world_by_world_as_sync_does(changes):
 def test_batched_forms_refuse_failures_by_name():
     with pytest.raises(ValueError, match="failures.*parallel_env"):
         gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=2, failure_rate=0.1)
+
+
+def test_barrier_keeps_robots_off_a_failed_robot_without_unsolved_steps():
+    # Seed 1000: after robot 2 fails, robot 0's centroid lies beyond it, so greedy drives robot 0
+    # into the failed robot; the filter must stop it short, solving every step.
+    sc = scenarios.paper(robot_radius=1.0, safety="barrier", failures=[(30.0, 2)], horizon=50.0)
+    env = tocc_env.parallel_env(sc)
+    policy = GreedyCentroidController(sc)
+    obs, _ = env.reset(seed=1000)
+    least = np.inf
+    while env.agents:
+        obs, _, _, _, infos = env.step(policy({a: obs[a] for a in env.agents}))
+        least = min(least, infos["robot_0"]["min_separation"])
+    assert env.sim.team.filtered_steps > 0 and env.sim.team.unsolved_steps == 0
+    assert 0.0 <= least < 1.0

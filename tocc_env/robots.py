@@ -27,6 +27,11 @@ from tocc_env.unicycle import (
 )
 
 
+# m/s: well above the filter's 1e-3 m/s tightening of the speed limits (a smaller speed set would
+# be empty once tightened, and every step near a failed robot unsolvable), well below any robot's.
+_FAILED_SPEED = 0.05
+
+
 def needs_team(scenario: Scenario) -> bool:
     """Whether ``scenario``'s robots need a :class:`RobotTeam` (anything but ideal points)."""
     return (scenario.dynamics != "single_integrator" or scenario.safety != "none"
@@ -79,14 +84,16 @@ class RobotTeam:
     def _barrier(self, alive: np.ndarray) -> BarrierFilter:
         """The filter for the robots ``alive`` now: a failed robot is a fixed obstacle.
 
-        A failed robot gets a top speed of 1e-9 m/s, so the filter leaves every pair's avoidance
-        to the robot that still moves; but the filter's model has it drift with d (and a failed
-        unicycle's lookahead point turn, up to ℓ·ω_max), while it stands still. That error, e m
-        per step, is covered by a margin of e/γ (a few cm): the clearance then never falls below 0.
+        A failed robot gets a top speed of ``_FAILED_SPEED``, so the filter leaves every pair's
+        avoidance to the robot that still moves; but the filter's model lets it move that fast,
+        drift with d (and a failed unicycle's lookahead point turn, up to ℓ·ω_max), while it
+        stands still. That error, e m per step, is covered by a margin of e/γ (a few cm): the
+        clearance then never falls below 0.
         """
         sc = self.scenario
-        speeds = np.where(alive, sc.speeds_array, 1e-9)
-        slip = sc.disturbance + (self.lookahead * sc.max_turn_rate if self.unicycle else 0.0)
+        speeds = np.where(alive, sc.speeds_array, _FAILED_SPEED)
+        slip = (sc.disturbance + _FAILED_SPEED
+                + (self.lookahead * sc.max_turn_rate if self.unicycle else 0.0))
         gamma = 0.5
         margin = 1e-3 if alive.all() else 1e-3 + slip * sc.step_period / gamma
         return BarrierFilter(speeds, sc.robot_radius, sc.step_period, gamma=gamma, margin=margin,
