@@ -33,7 +33,7 @@ def _rollout(env, seed, steps, policy=None):
             break
         chosen = policy(obs) if policy else {a: np.full(2, 0.3, np.float32) for a in env.agents}
         actions = {a: chosen[a] for a in env.agents}   # a robot that just failed acts no more
-        obs, rew, term, trunc, infos = env.step(actions)
+        obs, rew, *_ = env.step(actions)
         trace.append((sorted(obs), [obs[a].tobytes() for a in sorted(obs)],
                       [rew[a] for a in sorted(rew)], env.positions.tobytes()))
     return trace
@@ -55,7 +55,7 @@ def test_a_failed_robot_stops_leaves_the_partition_and_the_agent_set():
     ended = None
     for k in range(100):
         actions = {a: np.array([0.6, -0.4], np.float32) for a in env.agents}
-        obs, rew, term, trunc, infos = env.step(actions)
+        obs, _, term, trunc, infos = env.step(actions)
         if "robot_2" in term:
             assert term["robot_2"] == (k == 24) and infos["robot_2"]["failed"] == (k == 24)
             if term["robot_2"]:
@@ -86,10 +86,10 @@ def test_when_every_robot_fails_the_episode_terminates():
     env = tocc_env.parallel_env(sc)
     env.reset(seed=0)
     for _ in range(5):
-        _, _, term, trunc, _ = env.step(_still(env))
+        env.step(_still(env))
     assert set(env.agents) == {"robot_2", "robot_3"}
     for _ in range(5):
-        _, _, term, trunc, _ = env.step(_still(env))
+        _, _, term, _, _ = env.step(_still(env))
     assert term == {"robot_2": True, "robot_3": True} and env.agents == []
     assert math.isfinite(env.sim.time_cost) and env.sim.time_cost > 0
     gym_env = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)

@@ -34,6 +34,19 @@ def positive_float(value: Any, name: str) -> float:
     return out
 
 
+def positive_finite(value: Any, name: str) -> float:
+    """``value`` as a float in (0, inf): numbers and numeric strings, not bools."""
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number, got {value!r}") from None
+    if not (0.0 < out < math.inf):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return out
+
+
 def positive_int(value: Any, name: str, *, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, Integral):
         raise TypeError(f"{name} must be an integer, got {value!r}")

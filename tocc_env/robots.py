@@ -26,7 +26,6 @@ from tocc_env.unicycle import (
     unicycle_actions,
 )
 
-
 # m/s: well above the filter's 1e-3 m/s tightening of the speed limits (a smaller speed set would
 # be empty once tightened, and every step near a failed robot unsolvable), well below any robot's.
 _FAILED_SPEED = 0.05

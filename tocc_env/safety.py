@@ -17,6 +17,8 @@ import qpsolvers
 import scipy.sparse as sp
 from numba import njit
 
+from tocc_env._validation import positive_finite
+
 # Fixed OSQP settings, so that the same inputs give the same bits: cold starts and rho adapted on
 # an iteration count (a time-based rule would make the iterates depend on the machine's load).
 # Polishing (an active-set refinement) makes an answer exact to round-off when it succeeds; in a
@@ -504,21 +506,21 @@ class BarrierFilter:
         self.speeds = spd
         self.n = spd.size
         self.radii = _radii(radii, self.n)
-        self.period = _positive(period, "period")
-        self.gamma = _positive(gamma, "gamma")
+        self.period = positive_finite(period, "period")
+        self.gamma = positive_finite(gamma, "gamma")
         if self.gamma > 1.0:
             raise ValueError(f"gamma must be in (0, 1] (the fraction of a pair's clearance that "
                              f"may go in one step), got {self.gamma}")
         self.margin = float(margin)
         if not (0.0 <= self.margin < math.inf):
             raise ValueError(f"margin must be finite and >= 0 (m), got {margin!r}")
-        self.side = None if side is None else _positive(side, "side")
+        self.side = None if side is None else positive_finite(side, "side")
         if (lookahead is None) != (max_turn_rate is None):
             raise ValueError("unicycles need both lookahead (m) and max_turn_rate (rad/s); "
                              "single integrators neither")
         self.unicycle = lookahead is not None
-        self.lookahead = _positive(lookahead, "lookahead") if self.unicycle else 0.0
-        self.max_turn_rate = _positive(max_turn_rate, "max_turn_rate") if self.unicycle else 0.0
+        self.lookahead = positive_finite(lookahead, "lookahead") if self.unicycle else 0.0
+        self.max_turn_rate = positive_finite(max_turn_rate, "max_turn_rate") if self.unicycle else 0.0
         if isinstance(polygon_sides, bool) or not isinstance(polygon_sides, (int, np.integer)) \
                 or polygon_sides < 3:
             raise ValueError(f"polygon_sides must be an integer >= 3, got {polygon_sides!r}")
@@ -774,15 +776,3 @@ def _radii(value, n: int) -> np.ndarray:
     if not (np.isfinite(r).all() and (r >= 0).all()):
         raise ValueError(f"radii must be finite and >= 0 (m), got {r.tolist()}")
     return np.ascontiguousarray(r)
-
-
-def _positive(value, name: str) -> float:
-    if isinstance(value, bool):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not (0.0 < out < math.inf):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return out

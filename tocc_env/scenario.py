@@ -27,7 +27,6 @@ from tocc_env._validation import (
 from tocc_env.risk import RiskObject
 from tocc_env.unicycle import DEFAULT_MAX_TURN_RATE
 
-
 DYNAMICS = ("single_integrator", "unicycle")
 SAFETY = ("none", "barrier")
 
@@ -295,9 +294,7 @@ class Scenario:
                 value = [o.to_dict() for o in value]
             elif name == "speeds":
                 value = list(value)
-            elif name == "initial_positions" and value is not None:
-                value = [list(p) for p in value]
-            elif name == "failures":
+            elif (name == "initial_positions" and value is not None) or name == "failures":
                 value = [list(p) for p in value]
             if value is None or (name in _ROBOT_DEFAULTS and value == _ROBOT_DEFAULTS[name]):
                 # Fields at their default are left out of the robot fields: the plain data of a

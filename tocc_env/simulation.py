@@ -34,9 +34,9 @@ from tocc_env.risk import _separable_grid
 from tocc_env.robots import RobotTeam, needs_team
 from tocc_env.safety import separation
 from tocc_env.scenario import Scenario
+from tocc_env.scenarios import RandomizedFamily
 from tocc_env.sensing import LimitedCells, limited_cells
 from tocc_env.unicycle import DEFAULT_LOOKAHEAD
-from tocc_env.scenarios import RandomizedFamily
 
 REWARDS = ("team", "marginal", "cell")
 

@@ -27,6 +27,8 @@ import math
 import numpy as np
 from numba import njit
 
+from tocc_env._validation import positive_finite
+
 # Defaults for the paper's world (100 m square on a 1 m grid, v_i = 8–12 m/s, |d| = 1 m/s with
 # ρ = 1.2, objects at 0.5–1.5 m/s, dt = 0.01 s; RL uses frame_skip 10, a 0.1 s hold):
 # - ℓ sets the placement error: the controllers park p̃ on the centroid, so the axle stops ℓ off
@@ -167,16 +169,6 @@ def _array(value: np.ndarray, name: str, shape: tuple[int, ...] | None = None,
     return a
 
 
-def _positive(value: float, name: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a real number, got {value!r}") from None
-    if not (0.0 < out < math.inf):
-        raise ValueError(f"{name} must be finite and > 0, got {out}")
-    return out
-
-
 def _speeds(speeds: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     spd = _array(speeds, "speeds", shape, pairs=False)
     if not _all_above(spd.reshape(-1), 0.0):
@@ -203,8 +195,8 @@ def advance_unicycle(actions: np.ndarray, speeds: np.ndarray, max_turn_rate: flo
     act = _array(actions, "actions", pos.shape)
     spd = _speeds(speeds, pos.shape[:-1])
     head = _array(headings, "headings", pos.shape[:-1], pairs=False)
-    turn = _positive(max_turn_rate, "max_turn_rate")
-    length = _positive(side, "side")
+    turn = positive_finite(max_turn_rate, "max_turn_rate")
+    length = positive_finite(side, "side")
     try:
         dur = float(duration)
     except (TypeError, ValueError):
@@ -239,8 +231,8 @@ def unicycle_actions(u: np.ndarray, headings: np.ndarray, speeds: np.ndarray,
     head = _array(headings, "headings", vel.shape[:-1], pairs=False)
     spd = _speeds(speeds, vel.shape[:-1])
     out = np.empty(vel.shape)
-    _to_actions(vel, head, spd, _positive(max_turn_rate, "max_turn_rate"),
-                _positive(lookahead, "lookahead"), out)
+    _to_actions(vel, head, spd, positive_finite(max_turn_rate, "max_turn_rate"),
+                positive_finite(lookahead, "lookahead"), out)
     return out
 
 
@@ -255,8 +247,8 @@ def lookahead_velocity(actions: np.ndarray, headings: np.ndarray, speeds: np.nda
     head = _array(headings, "headings", act.shape[:-1], pairs=False)
     spd = _speeds(speeds, act.shape[:-1])
     out = np.empty(act.shape)
-    _to_velocity(act, head, spd, _positive(max_turn_rate, "max_turn_rate"),
-                 _positive(lookahead, "lookahead"), out)
+    _to_velocity(act, head, spd, positive_finite(max_turn_rate, "max_turn_rate"),
+                 positive_finite(lookahead, "lookahead"), out)
     return out
 
 
@@ -266,5 +258,5 @@ def lookahead_points(positions: np.ndarray, headings: np.ndarray,
     outside it."""
     pos = _array(positions, "positions")
     head = _array(headings, "headings", pos.shape[:-1], pairs=False)
-    ell = _positive(lookahead, "lookahead")
+    ell = positive_finite(lookahead, "lookahead")
     return pos + ell * np.stack((np.cos(head), np.sin(head)), axis=-1)
