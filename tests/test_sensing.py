@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tocc_env import sensing
 from tocc_env.partition import partition
 from tocc_env.sensing import LimitedCells, _limited_core, limited_cells, limited_mask
 
@@ -75,8 +76,8 @@ RADII = st.one_of(st.sampled_from([0.0, math.inf, None]), st.floats(0.0, 150.0),
 
 @st.composite
 def cases(draw):
-    N = draw(st.integers(1, 10))
-    n = draw(st.integers(1, 40))
+    N = draw(st.integers(1, 16))
+    n = draw(st.integers(1, 48))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     side = draw(st.sampled_from([1.0, 10.0, 100.0]))
     # Robots may sit outside Q; a lattice of half cells makes exact ties (times and ranges) likely.
@@ -84,8 +85,15 @@ def cases(draw):
         pos = rng.uniform(-0.2 * side, 1.2 * side, (N, 2))
     else:
         pos = rng.integers(-2, 2 * n + 2, (N, 2)) * (side / n / 2)
-    speeds = (np.full(N, draw(st.sampled_from([1.0, 8.0]))) if draw(st.booleans())
-              else rng.uniform(0.5, 20.0, N))
+    kind = draw(st.sampled_from(["equal", "mixed", "extreme"]))
+    if kind == "equal":
+        speeds = np.full(N, draw(st.sampled_from([1.0, 8.0])))
+    elif kind == "mixed":
+        speeds = rng.uniform(0.5, 20.0, N)
+    else:
+        # Very slow robots own islands inside fast robots' cells: cells with holes, rows of a
+        # cell in several runs.
+        speeds = np.where(rng.uniform(0, 1, N) < 0.4, rng.uniform(0.2, 1.0, N), 10.0)
     dens = rng.uniform(0, 1, (n, n)) * (rng.uniform(0, 1, (n, n)) < draw(st.floats(0.1, 1.0)))
     scale = side / 100.0
     rs = draw(RADII)
@@ -236,6 +244,87 @@ def test_hand_case():
     assert zero.mass[0] == 1.0 and zero.mass[1] == 0.0
 
 
+def test_cells_with_holes():
+    """A slow robot's island inside a fast robot's cell: the fast cell's rows through the island
+    come in two runs, and the island's only neighbour is the fast robot."""
+    pos = np.array([[20.3, 20.6], [26.1, 21.2], [40.0, 40.0], [5.2, 38.0]])
+    spd = np.array([10.0, 4.0, 10.0, 9.0])
+    dens = np.random.default_rng(4).uniform(0, 1, (48, 48))
+    for rs, rc in ((math.inf, math.inf), (12.0, math.inf), (30.0, 20.0), (9.0, 30.0)):
+        got = limited_cells(pos, spd, dens, 48.0, rs, rc)
+        want, masks = reference(pos, spd, dens, 48.0, rs, rc)
+        assert_matches(got, want)
+        for i in range(4):
+            np.testing.assert_array_equal(limited_mask(pos, spd, 48, 48.0, rs, rc, i), masks[i])
+    full = limited_cells(pos, spd, dens, 48.0, math.inf, math.inf)
+    assert full.adjacency[0, 1] and full.adjacency[1, 0] and full.adjacency[1].sum() == 1
+    rows = partition(pos, spd, dens, 48.0).labels == 0
+    assert any(np.count_nonzero(np.diff(r.astype(int)) == 1) + r[0] > 1 for r in rows)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 12), st.integers(1, 12), st.integers(0, 2**32 - 1))
+def test_neighbours_of_any_labelling(nrow, ncol, seed):
+    """The neighbour search (runs of i's cells, scans, owners of unlabelled cells) against every
+    cell edge of an arbitrary labelled box, cells in several runs and ties included."""
+    rng = np.random.default_rng(seed)
+    # Many robots, so that most labels touch i's cells at one edge at most: a missed edge shows.
+    i, N = 0, 200
+    # Robot i far away, so an unlabelled cell's owner is never i (as in the kernel, where i is
+    # beaten in those blocks); the others on a lattice of half cells, equal speeds: ties.
+    rob = np.array([np.r_[1e3, rng.integers(0, 2 * ncol, N - 1) * 0.5],
+                    np.r_[1e3, rng.integers(0, 2 * nrow, N - 1) * 0.5], np.ones(N)])
+    cs = np.arange(max(nrow, ncol) + 16) + 0.5
+    lab = rng.integers(1, N, (nrow, ncol))
+    special = rng.uniform(0, 1, (nrow, ncol))
+    lab = np.where(special < 0.1, sensing._OUTSIDE, lab)
+    lab = np.where((special >= 0.1) & (special < 0.2), sensing._ELSEWHERE, lab)
+    lab = np.where(rng.uniform(0, 1, (nrow, ncol)) < rng.uniform(0.1, 0.9), i, lab)
+    lab = lab.astype(np.int64)
+    aux = np.zeros(3 * nrow + 6 * nrow * ncol, dtype=np.int64)
+    sensing._box_sums(i, lab, np.zeros((nrow, ncol)), cs, 0, 0, nrow, ncol, 0.0, 0.0, 1.0, aux)
+    cand = np.array([np.arange(N), np.zeros(N)], dtype=np.int64)
+    adj = np.zeros((N, N), dtype=bool)
+    sensing._neighbours(i, lab.copy(), aux, nrow, ncol, cand, N, rob, cs, 0, 0, adj)
+    want = np.zeros(N, dtype=bool)
+    for r in range(nrow):
+        for c in range(ncol):
+            for rr, cc in ((r, c + 1), (r + 1, c)):
+                if rr >= nrow or cc >= ncol or (lab[r, c] == i) == (lab[rr, cc] == i):
+                    continue
+                v, (yr, xc) = ((lab[rr, cc], (rr, cc)) if lab[r, c] == i
+                               else (lab[r, c], (r, c)))
+                if v == sensing._ELSEWHERE:
+                    t2 = (cs[xc] - rob[0]) ** 2 + (cs[yr] - rob[1]) ** 2
+                    v = int(np.argmin(t2))   # ties to the lowest index
+                if v != sensing._OUTSIDE:
+                    want[v] = True
+    np.testing.assert_array_equal(adj[i], want)
+    assert not adj[1:].any()
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.integers(1, 60), st.sampled_from([0.01, 0.5, 1.0, 1.7]),
+       st.one_of(st.floats(-1e3, 1e3), st.integers(-400, 400).map(lambda k: k * 0.25),
+                 st.floats(-1e17, 1e17)),
+       st.one_of(st.floats(0, 1e3), st.integers(0, 400).map(lambda k: k * 0.25),
+                 st.sampled_from([0.0, math.inf, 1e17])),
+       st.booleans(), st.sampled_from([1.0, 1.0, 0.5, 0.97, 1.03, 3.0]))
+def test_span_is_exact(n, h, p, r, pad, skew):
+    """The row / column range search equals the test applied to every centre, however far the
+    robot and however wrong the geometric estimate (rounding, huge values, ties on the edge; a
+    skewed cell size stands in for an estimate that rounding put off)."""
+    cs = (np.arange(n + 16 * pad, dtype=np.float64) + 0.5) * h
+    r2 = r * r
+    inside = np.flatnonzero((cs[:n] - p) * (cs[:n] - p) <= r2)
+    lo, hi = sensing._span(cs, n, h * skew, p, r2)
+    if inside.size == 0:
+        assert lo == hi
+    else:
+        assert (lo, hi) == (inside[0], inside[-1] + 1)
+        assert inside.size == hi - lo   # contiguous
+
+
 def test_far_positions_are_exact():
     """A robot far outside Q with a radius reaching back in: the row and span searches stay exact
     when their geometric estimates are far off."""
@@ -285,15 +374,19 @@ def test_errors_name_the_argument():
         limited_cells(pos, np.array([1.0, 0.0]), dens, 4.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="density"):
         limited_cells(pos, spd, np.ones((4, 5)), 4.0, 1.0, 1.0)
-    with pytest.raises(ValueError, match="density"):
-        limited_cells(pos, spd, -dens, 4.0, 1.0, 1.0)
+    for bad in (-1.0, math.nan, math.inf):
+        worse = dens.copy()
+        worse[2, 3] = bad
+        with pytest.raises(ValueError, match="density"):
+            limited_cells(pos, spd, worse, 4.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="side"):
         limited_cells(pos, spd, dens, 0.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="active"):
         limited_cells(pos, spd, dens, 4.0, 1.0, 1.0, active=np.ones(3, bool))
     with pytest.raises(ValueError, match="density_shape"):
         limited_mask(pos, spd, (4, 5), 4.0, 1.0, 1.0, 0)
-    with pytest.raises(ValueError, match="density_shape"):
-        limited_mask(pos, spd, 0, 4.0, 1.0, 1.0, 0)
+    for shape in (0, 4.0, True, None, (4,), (4, 4, 4)):
+        with pytest.raises(ValueError, match="density_shape"):
+            limited_mask(pos, spd, shape, 4.0, 1.0, 1.0, 0)
     with pytest.raises(ValueError, match="robot index"):
         limited_mask(pos, spd, 4, 4.0, 1.0, 1.0, 2)

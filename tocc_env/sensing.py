@@ -26,13 +26,16 @@ of the robots it hears, and ψ on the cells of its sensing disk, in an order fix
 radius alone. Whatever happens elsewhere — a robot it does not hear moving, ψ changing outside its
 disk — leaves them bit-identical.
 
-How the kernel works: per active robot, only its sensing disk's cells are visited (each row's
-exact span of cells found by a short search, see :func:`_run`). The disk is cut into blocks of
-``_BAND`` rows by ``_SEG`` columns; in each block the robots of {i} ∪ heard(i) that cannot be
-fastest anywhere in it are dropped (exactly, see :func:`_select`), and the block's cells are
-labelled by a robot-by-robot minimum loop. A second pass over the disk sums ψ, the moments and the
-cost over the cells labelled i, and finds the neighbours from neighbouring labels. Cost per robot:
-O(disk cells × the few robots that survive pruning + |heard|·blocks).
+How the kernel works: per active robot only the box of rows and columns that can hold a cell of
+its sensing disk is visited (found exactly, :func:`_span`). The box is cut into blocks of
+``_BAND`` rows by ``_SEG`` columns. A block with no cell centre in the disk is skipped; in the
+others the robots of {i} ∪ heard(i) that cannot be fastest anywhere in the block are dropped, by
+bounds that never change a label (:func:`_prune`). Where i is not among those left, no cell of
+the block is i's and none is labelled; else the block's cells are labelled by a robot-by-robot
+minimum loop. One vectorised pass over the box sums ψ, the moments and the cost over i's cells;
+the neighbours are the owners of the cells that border i's cell, found row by row from the runs of
+i's cells, at a cost of about its perimeter (:func:`_neighbours`). Each stage is one compiled call
+per robot; memory is O(N² + box).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from tocc_env.partition import (
     _BAD_POSITIONS,
     _BAD_SPEEDS,
     _FMAX,
+    _MARGIN,
     _OK,
     _U,
     _coerce,
@@ -140,24 +144,86 @@ def _span(cs, n, h, p, r2):
 
 
 @njit(cache=True)
-def _label_box(i, cand, m, rob, cs, rs2, ylo, yhi, xlo, xhi, lab, work):
+def _beats(pa, qa, wa, ua, pb, qb, wb, ub, x0, x1, y0, y1):
+    """Whether robot a (at (pa, qa), ``1/v² = wa``) is faster than robot b at every cell centre of
+    the rectangle ``[x0, x1] × [y0, y1]`` by a margin; ``ua``, ``ub``: their worst-case squared
+    times there.
+
+    ``t_a² − t_b²`` is a quadratic in x plus one in y, so its maximum over the rectangle is at
+    most, per axis, the larger end value plus ``max(0, w_b − w_a)·L²/4`` (L the side: the
+    concave case's bulge over its chord). The test asks that bound to be below
+    ``−_MARGIN·(u_a + u_b)``, which covers its own rounding and the labels' (a few ulps of each
+    ``t²``, at most ``u``) many times over: then ``t_a² < t_b²`` holds as rounded at every cell,
+    and dropping b changes no label (the argument of partition's ``_beats``). False for NaN or
+    an infinite margin.
+    """
+    bulge = max(0.0, wb - wa) * 0.25
+    gx = max(wa * ((x0 - pa) * (x0 - pa)) - wb * ((x0 - pb) * (x0 - pb)),
+             wa * ((x1 - pa) * (x1 - pa)) - wb * ((x1 - pb) * (x1 - pb))) + bulge * (x1 - x0) ** 2
+    gy = max(wa * ((y0 - qa) * (y0 - qa)) - wb * ((y0 - qb) * (y0 - qb)),
+             wa * ((y1 - qa) * (y1 - qa)) - wb * ((y1 - qb) * (y1 - qb))) + bulge * (y1 - y0) ** 2
+    return gx + gy < -_MARGIN * (ua + ub)
+
+
+@njit(cache=True)
+def _prune(cand, src, m, dst, rob, work, x0, x1, y0, y1):
+    """Robots of ``cand[src, :m]`` that may be fastest at some cell centre of the rectangle
+    ``[x0, x1] × [y0, y1]``, into ``cand[dst]`` in order (so ties still go to the lowest index;
+    ``dst = src`` is allowed); returns how many. ``work`` (2N) is scratch.
+
+    First by bounds: each uses the very operations of the robot's cell times, on coordinates at
+    least as near (far) as any cell's, and rounding is monotone, so the lower bound is ≤ and the
+    upper ≥ its computed time at every cell; a robot whose lower bound exceeds another's upper
+    bound is slower at every cell, as computed. Then those that the robot of least worst-case
+    time beats everywhere by a margin (:func:`_beats`): most of what the bounds keep but that
+    owns nothing there. Neither changes a label.
+    """
+    N = rob.shape[1]
+    thr = np.inf
+    best = 0
+    for k in range(m):
+        j = cand[src, k]
+        pj = rob[0, j]
+        qj = rob[1, j]
+        dxl = max(x0 - pj, pj - x1, 0.0)
+        dyl = max(y0 - qj, qj - y1, 0.0)
+        dxu = max(pj - x0, x1 - pj)
+        dyu = max(qj - y0, y1 - qj)
+        work[k] = (dxl * dxl + dyl * dyl) * rob[2, j]
+        ub = (dxu * dxu + dyu * dyu) * rob[2, j]
+        work[N + k] = ub
+        if ub < thr:
+            thr = ub
+            best = k
+    b = cand[src, best]
+    nk = 0
+    for k in range(m):
+        j = cand[src, k]
+        if work[k] <= thr and (k == best or not _beats(
+                rob[0, b], rob[1, b], rob[2, b], thr, rob[0, j], rob[1, j], rob[2, j],
+                work[N + k], x0, x1, y0, y1)):
+            cand[dst, nk] = j
+            nk += 1
+    return nk
+
+
+@njit(cache=True)
+def _label_box(i, cand, m, rob, cs, rs2, ylo, yhi, xlo, xhi, lab, work, bx, by, bt, blab):
     """Label robot i's disk box ``lab[r, c]`` (grid cell ``(ylo + r, xlo + c)``) block by block
     among ``cand[0, :m]``, sorted {i} ∪ heard(i).
 
     Cells outside the sensing disk get ``_OUTSIDE``; in a block where i is beaten everywhere the
     disk's cells get ``_ELSEWHERE`` (their owners matter only next to i's cells, and are found
     then); elsewhere each gets its fastest robot. Every block is processed ``_SEG`` columns wide,
-    a constant trip count for the vectoriser (``lab`` and ``cs`` extend past the box and the grid
-    for it; those columns are garbage). ``cand[1]`` and ``work`` (N + _SEG) are scratch; ``rob``
-    is (x, y, 1/v²) by robot.
+    the vectoriser's best trip count (``lab`` and ``cs`` extend past the box and the grid for it;
+    those columns are garbage). ``cand[1]``, ``work`` (2N), ``bx``, ``by``, ``bt`` and ``blab``
+    are scratch; ``rob`` is (x, y, 1/v²) by robot.
     """
-    N = rob.shape[1]
     p = rob[0, i]
     q = rob[1, i]
-    tb = _U(N)  # work[N:]: the times of a block row's cells
     # _SEG, read at run time: as a compile-time trip count LLVM unrolls these loops into scalar
     # code instead of vectorising them (several times slower).
-    seg = _U(work.shape[0] - N)
+    seg = _U(blab.shape[0] // _BAND)
     for r0 in range(ylo, yhi, _BAND):
         r1 = min(r0 + _BAND, yhi)
         by0 = cs[r0]
@@ -181,59 +247,51 @@ def _label_box(i, cand, m, rob, cs, rs2, ylo, yhi, xlo, xhi, lab, work):
             dxu = max(p - bx0, bx1 - p)
             dyu = max(q - by0, by1 - q)
             whole = dxu * dxu + dyu * dyu <= rs2  # every cell of the block in the disk
-            # Drop the robots that cannot be fastest anywhere in the block. Each bound uses the
-            # very operations of the robot's cell times, on coordinates at least as near (far) as
-            # any cell's, and rounding is monotone: the lower bound is ≤, the upper ≥ its
-            # computed time at every cell. A robot whose lower bound exceeds another's upper
-            # bound is slower at every cell, as computed: dropping it changes no label.
-            thr = np.inf
-            for k in range(m):
-                j = cand[0, k]
-                pj = rob[0, j]
-                qj = rob[1, j]
-                dxl = max(bx0 - pj, pj - bx1, 0.0)
-                dyl = max(by0 - qj, qj - by1, 0.0)
-                dxu = max(pj - bx0, bx1 - pj)
-                dyu = max(qj - by0, by1 - qj)
-                work[k] = (dxl * dxl + dyl * dyl) * rob[2, j]
-                thr = min(thr, (dxu * dxu + dyu * dyu) * rob[2, j])
-            nk = 0
+            nk = _prune(cand, 0, m, 1, rob, work, bx0, bx1, by0, by1)
             mine = False
-            for k in range(m):
-                if work[k] <= thr:
-                    cand[1, nk] = cand[0, k]  # in order: ties still go to the lowest index
-                    nk += 1
-                    mine = mine or cand[0, k] == i
+            for k in range(nk):
+                mine = mine or cand[1, k] == i
             if not mine or nk == 1:
                 fill = i if mine else _ELSEWHERE
                 for r in range(rb0, rb1):
                     for c in range(seg):
                         lab[r, cb + c] = fill
             else:
+                # The block's cells in flat order, so each candidate's pass is one long loop.
+                e = _U(0)
                 for r in range(rb0, rb1):
                     y = cs[_U(ylo) + r]
-                    k = cand[1, 0]
-                    pk = rob[0, k]
-                    dy = y - rob[1, k]
-                    dy2 = dy * dy
-                    wk = rob[2, k]
                     for c in range(seg):
-                        d = cs[x0 + c] - pk
-                        work[tb + c] = (d * d + dy2) * wk
-                        lab[r, cb + c] = k
-                    for t in range(1, nk):
-                        k = cand[1, t]
-                        pk = rob[0, k]
-                        dy = y - rob[1, k]
-                        dy2 = dy * dy
-                        wk = rob[2, k]
-                        # Selects, not branches, so the loop vectorises; ties go to the first.
-                        for c in range(seg):
-                            d = cs[x0 + c] - pk
-                            tt = (d * d + dy2) * wk
-                            lt = tt < work[tb + c]
-                            work[tb + c] = tt if lt else work[tb + c]
-                            lab[r, cb + c] = k if lt else lab[r, cb + c]
+                        bx[e + c] = cs[x0 + c]
+                        by[e + c] = y
+                    e += seg
+                k = cand[1, 0]
+                pk = rob[0, k]
+                qk = rob[1, k]
+                wk = rob[2, k]
+                for c in range(e):
+                    dx = bx[c] - pk
+                    dy = by[c] - qk
+                    bt[c] = (dx * dx + dy * dy) * wk
+                    blab[c] = k
+                for t in range(1, nk):
+                    k = cand[1, t]
+                    pk = rob[0, k]
+                    qk = rob[1, k]
+                    wk = rob[2, k]
+                    # Selects, not branches, so the loop vectorises; ties go to the first.
+                    for c in range(e):
+                        dx = bx[c] - pk
+                        dy = by[c] - qk
+                        tt = (dx * dx + dy * dy) * wk
+                        lt = tt < bt[c]
+                        bt[c] = tt if lt else bt[c]
+                        blab[c] = k if lt else blab[c]
+                e = _U(0)
+                for r in range(rb0, rb1):
+                    for c in range(seg):
+                        lab[r, cb + c] = blab[e + c]
+                    e += seg
             if not whole:
                 # The disk test as the module states it (not under fastmath: a fused
                 # multiply-add would move the disk's edge).
@@ -305,8 +363,8 @@ def _neighbours(i, lab, aux, nrow, ncol, cand, m, rob, cs, ylo, xlo, adjacency):
     border them lie at the run's ends and where the runs differ: only those are looked at, so a
     robot costs about its cell's perimeter. Other rows are scanned between their first and last.
     """
-    pend = 3 * nrow  # aux[pend:]: the cells next to one of i's, as r·ncol + c (repeats allowed)
-    npend = 0
+    pend = 3 * nrow  # aux[pend:]: (row, column) of the cells next to one of i's, repeats allowed
+    npend = pend
     for r in range(nrow):
         cnt = aux[r]
         a = aux[nrow + r]
@@ -314,18 +372,21 @@ def _neighbours(i, lab, aux, nrow, ncol, cand, m, rob, cs, ylo, xlo, adjacency):
         run = cnt > 0 and cnt == b - a + 1
         if run:
             if a > 0:
-                aux[pend + npend] = r * ncol + a - 1
-                npend += 1
+                aux[npend] = r
+                aux[npend + 1] = a - 1
+                npend += 2
             if b < ncol - 1:
-                aux[pend + npend] = r * ncol + b + 1
-                npend += 1
+                aux[npend] = r
+                aux[npend + 1] = b + 1
+                npend += 2
         elif cnt > 0:
             for c in range(max(a - 1, 0), min(b + 1, ncol - 1)):
                 u = lab[r, c]
                 v = lab[r, c + 1]
                 if u != v and (u == i or v == i):
-                    aux[pend + npend] = r * ncol + (c + 1 if u == i else c)
-                    npend += 1
+                    aux[npend] = r
+                    aux[npend + 1] = c + 1 if u == i else c
+                    npend += 2
         if r == 0:
             continue
         cnt1 = aux[r - 1]
@@ -348,20 +409,20 @@ def _neighbours(i, lab, aux, nrow, ncol, cand, m, rob, cs, ylo, xlo, adjacency):
                     lo = oa if s == 0 else max(oa, xb + 1)
                     hi = (ob if n_oth == 0 else min(ob, xa - 1)) if s == 0 else ob
                     for c in range(lo, hi + 1):
-                        aux[pend + npend] = rr * ncol + c
-                        npend += 1
+                        aux[npend] = rr
+                        aux[npend + 1] = c
+                        npend += 2
         else:
-            lo = min(a, a1)
-            hi = max(b, b1)
-            for c in range(lo, hi + 1):
+            for c in range(min(a, a1), max(b, b1) + 1):
                 u = lab[r, c]
                 v = lab[r - 1, c]
                 if u != v and (u == i or v == i):
-                    aux[pend + npend] = (r - 1 if u == i else r) * ncol + c
-                    npend += 1
-    for e in range(npend):
-        rr = aux[pend + e] // ncol
-        cc = aux[pend + e] % ncol
+                    aux[npend] = r - 1 if u == i else r
+                    aux[npend + 1] = c
+                    npend += 2
+    for e in range(pend, npend, 2):
+        rr = aux[e]
+        cc = aux[e + 1]
         v = lab[rr, cc]
         if v == _OUTSIDE:
             continue
@@ -396,7 +457,13 @@ def _cells(i0, i1, rob, act, heard, cs, n, h, rs2, density, do_sums, mass, centr
     """
     N = rob.shape[1]
     cand = np.empty((2, N), dtype=np.int64)
-    work = np.empty(N + _SEG)
+    work = np.empty(2 * N)
+    # A block's cells in flat order: x, y, least time (separate arrays: rows of one 2-D array
+    # vectorise worse) and fastest robot.
+    bx = np.empty(_BAND * _SEG)
+    by = np.empty(_BAND * _SEG)
+    bt = np.empty(_BAND * _SEG)
+    blab = np.empty(_BAND * _SEG, dtype=np.int64)
     # Scratch for one disk box, allocated at the first box and grown when one needs more: sized
     # for a disk of this radius (a few cells spare), it is grown at most where rounding makes a
     # box a little wider than its radius says.
@@ -425,13 +492,15 @@ def _cells(i0, i1, rob, act, heard, cs, n, h, rs2, density, do_sums, mass, centr
         if nrow > lab.shape[0] or ncol + _SEG > lab.shape[1]:
             big = max(nrow, ncol, side_cells)
             lab = np.empty((big, big + _SEG), dtype=np.int64)
-            aux = np.empty(3 * big + 3 * big * big, dtype=np.int64)
+            aux = np.empty(3 * big + 6 * big * big, dtype=np.int64)
         m = 0
         for j in range(N):
             if j == i or heard[i, j]:
                 cand[0, m] = j
                 m += 1
-        _label_box(i, cand, m, rob, cs, rs2, ylo, yhi, xlo, xhi, lab, work)
+        # Once for the box, so that its blocks and the neighbours' owners look at fewer.
+        m = _prune(cand, 0, m, 0, rob, work, cs[xlo], cs[xhi - 1], cs[ylo], cs[yhi - 1])
+        _label_box(i, cand, m, rob, cs, rs2, ylo, yhi, xlo, xhi, lab, work, bx, by, bt, blab)
         if do_mask:
             for r in range(nrow):
                 for c in range(ncol):
@@ -522,11 +591,13 @@ def _check_values(positions, speeds, density):
         v = speeds[i]
         if not (v > 0.0 and v <= _FMAX and 1.0 / (v * v) <= _FMAX):
             return _BAD_SPEEDS
+    # Bitwise and no early exit, so the scan vectorises (it is the entry point's largest cost).
+    ok = True
     for r in range(density.shape[0]):
-        for c in range(density.shape[1]):
-            if not (0.0 <= density[r, c] <= _FMAX):
-                return _BAD_DENSITY
-    return _OK
+        for c in range(_U(density.shape[1])):
+            x = density[r, c]
+            ok &= (x >= 0.0) & (x <= _FMAX)
+    return _OK if ok else _BAD_DENSITY
 
 
 # ---- Python entry points -----------------------------------------------------------------------
@@ -534,7 +605,7 @@ def _radius(value: float | None, name: str) -> float:
     """A range as a float: ``None`` or ``inf`` for unlimited, else finite and ≥ 0."""
     if value is None:
         return math.inf
-    if isinstance(value, bool) or not isinstance(value, Real):
+    if type(value) is not float and (isinstance(value, bool) or not isinstance(value, Real)):
         raise TypeError(f"{name} must be a real number of metres (math.inf or None: unlimited), "
                         f"got {value!r}")
     r = float(value)
@@ -600,10 +671,14 @@ def limited_mask(positions: np.ndarray, speeds: np.ndarray, density_shape: int |
     arguments as in :func:`limited_cells`; all False for an inactive robot. The same cells, bit for
     bit, as those :func:`limited_cells` sums over.
     """
-    shape = (density_shape, density_shape) if isinstance(density_shape, (int, np.integer)) \
-        else tuple(density_shape)
-    if (len(shape) != 2 or not all(isinstance(s, (int, np.integer)) for s in shape)
-            or shape[0] != shape[1] or shape[0] < 1):
+    def integer(v: object) -> bool:
+        return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+    try:
+        shape = (density_shape,) * 2 if integer(density_shape) else tuple(density_shape)
+    except TypeError:
+        shape = ()
+    if len(shape) != 2 or not all(map(integer, shape)) or shape[0] != shape[1] or shape[0] < 1:
         raise ValueError(f"density_shape must be n or (n, n) with an integer n >= 1, "
                          f"got {density_shape!r}")
     n = int(shape[0])
@@ -611,7 +686,7 @@ def limited_mask(positions: np.ndarray, speeds: np.ndarray, density_shape: int |
     pos, spd, _, _, rs, rc, act = _checked(positions, speeds, np.zeros((1, 1)), side,
                                            sensing_radius, comm_radius, active)
     N = pos.shape[0]
-    if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < N:
+    if not integer(i) or not 0 <= i < N:
         raise ValueError(f"i must be a robot index in 0 … {N - 1}, got {i!r}")
     mask = np.empty((n, n), dtype=np.bool_)
     _mask_core(pos, spd, n, float(side) / n, rs, rc, act, int(i), mask)
