@@ -264,3 +264,17 @@ def test_barrier_keeps_robots_off_a_failed_robot_without_unsolved_steps():
         least = min(least, infos["robot_0"]["min_separation"])
     assert env.sim.team.filtered_steps > 0 and env.sim.team.unsolved_steps == 0
     assert 0.0 <= least < 1.0
+
+
+def test_vector_env_infos_count_collisions_like_the_single_env():
+    sc = scenarios.randomized(10000, n_robots=32, horizon=0.3, robot_radius=1.0)
+    vec = gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=2, scenario=sc)
+    single = gymnasium.make("tocc_env/Coverage-v0", scenario=sc)
+    vec.reset(seed=[3, 4])
+    single.reset(seed=3)
+    action = np.full((32, 2), 0.7, np.float32)
+    for _ in range(30):
+        _, _, _, _, infos = vec.step(np.stack([action, action]))
+        *_, info = single.step(action)
+        assert infos["collisions"][0] == info["collisions"]
+        assert infos["min_separation"][0] == info["min_separation"]

@@ -31,6 +31,7 @@ from tocc_env.dynamics import advance
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.partition import partition_batch
 from tocc_env.risk import grid_batch
+from tocc_env.safety import separation
 from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
 from tocc_env.simulation import (
@@ -448,8 +449,9 @@ class CoverageVectorEnv(VectorEnv):
     (B,), ``rms_response_time`` (B,), ``mass`` (B, N), ``centroid`` (B, N, 2), ``cost`` (B, N),
     ``dispatched`` (B, N), ``accident_id`` (B, N) int64 (the index in env b's accident log of the
     accident each robot answers, ``env.sim.world(b).accident_log``; −1 while it covers) and
-    ``accidents_reached`` (B,) int64 (how many accidents robots reached in the step): numbers and
-    fixed-shape arrays only.
+    ``accidents_reached`` (B,) int64 (how many accidents robots reached in the step), and with a
+    ``robot_radius`` > 0 ``collisions`` (B,) int64 and ``min_separation`` (B,) (as the
+    ParallelEnv's): numbers and fixed-shape arrays only.
 
     ## Arguments
     ``gymnasium.make_vec("tocc_env/Coverage-v0", num_envs=B, scenario="paper",
@@ -608,6 +610,12 @@ class CoverageVectorEnv(VectorEnv):
                   "mass": sim.mass, "centroid": sim.centroid, "cost": sim.cost,
                   "dispatched": sim.dispatched, "accident_id": sim.accident_ids,
                   "accidents_reached": sim.accidents_reached}
+        sc = sim.scenario
+        if sc.robot_radius > 0:
+            radii = np.full(sim.n, sc.robot_radius)
+            pairs = [separation(p, radii, cap=sc.side) for p in sim.positions]
+            values["collisions"] = np.array([c for c, _ in pairs], dtype=np.int64)
+            values["min_separation"] = np.array([m for _, m in pairs])
         out: dict[str, Any] = {}
         for key, value in values.items():
             out[key] = value.copy()
