@@ -391,7 +391,7 @@ def coverage_worlds(scenario: Scenario | RandomizedFamily, num_worlds: int, *,
     """
     first = (scenario.sample(np.random.default_rng(0)) if isinstance(scenario, RandomizedFamily)
              else scenario)
-    if first.may_fail:
+    if isinstance(first, Scenario) and first.may_fail:
         raise ValueError("batched worlds keep a fixed team for the whole episode, but this "
                          "scenario has failures (failures or failure_rate > 0), which end robots' "
                          "episodes early: run it on tocc_env.parallel_env (robots leave env.agents) "
