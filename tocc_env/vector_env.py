@@ -362,6 +362,11 @@ class CoverageSimLoop:
         return np.stack([sim.stats.centroid for sim in self.sims])
 
     @property
+    def positions(self) -> np.ndarray:
+        """(B, N, 2) every world's robot positions, m."""
+        return np.stack([sim.positions for sim in self.sims])
+
+    @property
     def cost(self) -> np.ndarray:
         return np.stack([sim.stats.cost for sim in self.sims])
 
