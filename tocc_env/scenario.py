@@ -288,18 +288,20 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (JSON-safe) that ``from_dict`` reads back to an equal scenario."""
         out: dict[str, Any] = {}
-        for name in field_names():
-            value = getattr(self, name)
+        for f in fields(Scenario):
+            if not f.init:
+                continue
+            name, value = f.name, getattr(self, f.name)
+            if value is None or (name in _ROBOT_FIELDS and value == f.default):
+                # The robot fields at their default are left out: the plain data of a scenario
+                # from before they existed stays the same, and so do keys hashed from it.
+                continue
             if name == "objects":
                 value = [o.to_dict() for o in value]
             elif name == "speeds":
                 value = list(value)
-            elif (name == "initial_positions" and value is not None) or name == "failures":
+            elif name in ("initial_positions", "failures"):
                 value = [list(p) for p in value]
-            if value is None or (name in _ROBOT_DEFAULTS and value == _ROBOT_DEFAULTS[name]):
-                # Fields at their default are left out of the robot fields: the plain data of a
-                # scenario from before they existed stays the same, and so do keys hashed from it.
-                continue
             out[name] = value
         return out
 
@@ -309,8 +311,9 @@ def agent_names(n: int) -> list[str]:
     return [f"robot_{i}" for i in range(n)]
 
 
-_ROBOT_DEFAULTS = {"dynamics": "single_integrator", "max_turn_rate": DEFAULT_MAX_TURN_RATE,
-                   "robot_radius": 0.0, "safety": "none", "failures": [], "failure_rate": 0.0}
+# Fields whose default to_dict() leaves out (sensing_radius and comm_radius default to None).
+_ROBOT_FIELDS = ("dynamics", "max_turn_rate", "robot_radius", "safety", "failures",
+                 "failure_rate")
 
 
 def field_names() -> list[str]:

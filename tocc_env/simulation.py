@@ -251,9 +251,8 @@ class CoverageSim:
         if self.incidents is None or self.scenario.dispatch_in_partition:
             return None if alive is None or alive.all() else self._survivors(alive)
         away = self.incidents.dispatched
-        need = 2 if self.reward == "marginal" else 1
         alive = np.ones(self.n, dtype=bool) if alive is None else alive
-        if not away.any() or int((alive & ~away).sum()) < need:
+        if not away.any() or int((alive & ~away).sum()) < self._needed:
             return None if alive.all() else self._survivors(alive)
         return alive & ~away
 
@@ -275,7 +274,13 @@ class CoverageSim:
         marginal reward, which needs H_t without a robot)."""
         if self.team is None or self.team.schedule is None:
             return False
-        return int(self.team.alive.sum()) < (2 if self.reward == "marginal" else 1)
+        return int(self.team.alive.sum()) < self._needed
+
+    @property
+    def _needed(self) -> int:
+        """Robots the reward needs in the partition: 2 under the marginal reward (it takes H_t
+        without a robot), else 1."""
+        return 2 if self.reward == "marginal" else 1
 
     # ---- phase 2 -------------------------------------------------------------------------------
     def add_accident(self, position: tuple[float, float] | np.ndarray) -> Accident:
@@ -360,8 +365,7 @@ class CoverageSim:
     def separation(self) -> tuple[int, float]:
         """(pairs closer than the sum of radii, least clearance ‖p_i − p_j‖ − 2r in m, capped at
         the side)."""
-        sc = self.scenario
-        return separation(self.positions, np.full(self.n, sc.robot_radius), cap=sc.side)
+        return team_separation(self.positions, self.scenario)
 
     @property
     def failed_now(self) -> list[int]:
@@ -473,6 +477,13 @@ def apart(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
                              f"apart in a {sc.side} m square: fewer or smaller robots")
         out[i] = p
     return out
+
+
+def team_separation(positions: np.ndarray, scenario: Scenario) -> tuple[int, float]:
+    """(pairs closer than 2·``robot_radius``, least clearance ‖p_i − p_j‖ − 2r in m, capped at
+    the side) of one team's (N, 2) positions."""
+    radii = np.full(len(positions), scenario.robot_radius)
+    return separation(positions, radii, cap=scenario.side)
 
 
 def coverage_summary(cost: np.ndarray, mass: np.ndarray

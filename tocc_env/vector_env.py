@@ -31,7 +31,6 @@ from tocc_env.dynamics import advance
 from tocc_env.parallel_env import resolve_scenario
 from tocc_env.partition import partition_batch
 from tocc_env.risk import grid_batch
-from tocc_env.safety import separation
 from tocc_env.scenario import Scenario, agent_names
 from tocc_env.scenarios import RandomizedFamily
 from tocc_env.simulation import (
@@ -40,6 +39,7 @@ from tocc_env.simulation import (
     coverage_summary,
     draw_world,
     reward_values,
+    team_separation,
     team_state,
 )
 
@@ -617,8 +617,7 @@ class CoverageVectorEnv(VectorEnv):
                   "accidents_reached": sim.accidents_reached}
         sc = sim.scenario
         if sc.robot_radius > 0:
-            radii = np.full(sim.n, sc.robot_radius)
-            pairs = [separation(p, radii, cap=sc.side) for p in sim.positions]
+            pairs = [team_separation(p, sc) for p in sim.positions]
             values["collisions"] = np.array([c for c, _ in pairs], dtype=np.int64)
             values["min_separation"] = np.array([m for _, m in pairs])
         out: dict[str, Any] = {}
