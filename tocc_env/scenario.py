@@ -24,6 +24,7 @@ from tocc_env._validation import (
     positive_float,
     positive_int,
 )
+from tocc_env.geometry import check_world, free_space, polygon, square
 from tocc_env.risk import RiskObject
 from tocc_env.unicycle import DEFAULT_MAX_TURN_RATE
 
@@ -80,6 +81,19 @@ class Scenario:
         failures: ``(time, robot)`` pairs: robot ``robot`` fails at ``time`` s (stops for good,
             leaves the partition and the agent set).
         failure_rate: each robot also fails at a random time, a Poisson rate per second.
+        area: the outer boundary of the free space, (x, y) vertices of a simple polygon inside
+            Q, possibly non-convex (``None``: the square Q itself, which it then reads back as).
+        obstacles: polygons robots cannot enter, each a tuple of (x, y) vertices (the holes of
+            the free space; they may reach past the area). With obstacles or a non-convex area
+            arrival times are free-space shortest paths over the speed (:mod:`tocc_env.geodesic`),
+            ψ is zero outside free space, and robots slide along the walls they are pushed into.
+        allow_disconnected: accept obstacles that cut the free space into pieces no robot can
+            cross between (risk in a piece without robots is then nobody's and not counted).
+        risk_zones: ``(weight, polygon)`` pairs: static risk, ψ gains ``weight`` inside each
+            polygon (a map's risk layer).
+        risk_raster: a static risk image over Q, rows of non-negative values from y = 0 up
+            (row 0 at the bottom, column 0 at x = 0), added to ψ at each grid cell centre from
+            the pixel that holds it (``None``: none).
     """
 
     speeds: tuple[float, ...]
@@ -107,6 +121,11 @@ class Scenario:
     comm_radius: float | None = None
     failures: tuple[tuple[float, int], ...] = ()
     failure_rate: float = 0.0
+    area: tuple[tuple[float, float], ...] | None = None
+    obstacles: tuple[tuple[tuple[float, float], ...], ...] = ()
+    allow_disconnected: bool = False
+    risk_zones: tuple[tuple[float, tuple[tuple[float, float], ...]], ...] = ()
+    risk_raster: tuple[tuple[float, ...], ...] | None = None
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
@@ -155,6 +174,7 @@ class Scenario:
                              f"sure to reach its accident; the slowest top speed is "
                              f"{min(self.speeds)} m/s: lower disturbance or raise speeds")
         self._check_robots()
+        self._check_world()
         steps = self.horizon / self.step_period
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
             raise ValueError(f"horizon ({self.horizon} s) must be a positive whole number of env steps "
@@ -200,6 +220,80 @@ class Scenario:
             events.append((t, robot))
         set_(self, "failures", tuple(events))
         set_(self, "failure_rate", finite_float(self.failure_rate, "failure_rate", minimum=0.0))
+
+    def _check_world(self) -> None:
+        """The area, the obstacles, and start positions in free space."""
+        set_ = object.__setattr__
+        set_(self, "area", square(self.side) if self.area is None else polygon(self.area, "area"))
+        if isinstance(self.obstacles, (str, bytes)) or not hasattr(self.obstacles, "__iter__"):
+            raise TypeError(f"obstacles must be a sequence of polygons, got {self.obstacles!r}")
+        set_(self, "obstacles", tuple(polygon(o, f"obstacles[{k}]")
+                                      for k, o in enumerate(self.obstacles)))
+        if not isinstance(self.allow_disconnected, (bool, np.bool_)):
+            raise TypeError(f"allow_disconnected must be a bool, got {self.allow_disconnected!r}")
+        set_(self, "allow_disconnected", bool(self.allow_disconnected))
+        self._check_risk_layers()
+        if not self.geodesic:
+            return
+        check_world(self.side, self.area, self.obstacles, self.allow_disconnected)
+        if self.initial_positions is not None:
+            for i, p in enumerate(self.initial_positions):
+                where = self.where_blocked(p)
+                if where:
+                    raise ValueError(f"initial_positions[{i}] = {p} is {where}: robots start in "
+                                     f"free space")
+
+    def _check_risk_layers(self) -> None:
+        set_ = object.__setattr__
+        if isinstance(self.risk_zones, (str, bytes)) or not hasattr(self.risk_zones, "__iter__"):
+            raise TypeError(f"risk_zones must be a sequence of (weight, polygon) pairs, got "
+                            f"{self.risk_zones!r}")
+        zones = []
+        for k, zone in enumerate(self.risk_zones):
+            if isinstance(zone, (str, bytes)) or not hasattr(zone, "__len__") or len(zone) != 2:
+                raise ValueError(f"risk_zones[{k}] must be a pair (weight, polygon), got {zone!r}")
+            zones.append((finite_float(zone[0], f"risk_zones[{k}] weight", minimum=0.0),
+                          polygon(zone[1], f"risk_zones[{k}] polygon")))
+        set_(self, "risk_zones", tuple(zones))
+        if self.risk_raster is not None:
+            try:
+                raster = np.asarray(self.risk_raster, dtype=float)
+            except (TypeError, ValueError):
+                raise TypeError("risk_raster must be rows of numbers of equal length") from None
+            if raster.ndim != 2 or min(raster.shape) < 1:
+                raise ValueError(f"risk_raster must be a 2-D grid of values (rows of equal "
+                                 f"length), got shape {raster.shape}")
+            if not (np.isfinite(raster) & (raster >= 0)).all():
+                raise ValueError("risk_raster must be finite and non-negative")
+            set_(self, "risk_raster", tuple(tuple(float(v) for v in row) for row in raster))
+
+    @property
+    def static_risk(self) -> bool:
+        """Whether ψ has a static layer (``risk_zones`` or ``risk_raster``)."""
+        return bool(self.risk_zones) or self.risk_raster is not None
+
+    def where_blocked(self, p: tuple[float, float] | np.ndarray) -> str:
+        """Why point ``p`` is not in free space (``"inside obstacles[k]"``, ``"outside the
+        area"``), or ``""`` where it is free."""
+        from shapely import Point, Polygon
+        q = Point(float(p[0]), float(p[1]))
+        if not Polygon(self.area).intersects(q):
+            return "outside the area"
+        for k, o in enumerate(self.obstacles):
+            if Polygon(o).contains(q):
+                return f"inside obstacles[{k}]"
+        return ""
+
+    @property
+    def geodesic(self) -> bool:
+        """Whether arrival times are free-space shortest paths: obstacles, or an area other
+        than the square Q."""
+        return bool(self.obstacles) or self.area != square(self.side)
+
+    @property
+    def free_space(self):
+        """The :class:`~tocc_env.geometry.FreeSpace` of the area and obstacles (shared)."""
+        return free_space(self.side, self.area, self.obstacles, self.resolution)
 
     @property
     def range_limited(self) -> bool:
@@ -258,6 +352,8 @@ class Scenario:
     def replace(self, **changes: Any) -> Scenario:
         """A validated copy with ``changes`` applied (unknown field names raise ``ValueError``)."""
         check_keys(changes, field_names(), "scenario")
+        if "side" in changes and "area" not in changes and self.area == square(self.side):
+            changes["area"] = None   # the default area is the square, whatever its side
         return _dc_replace(self, **changes)
 
     @classmethod
@@ -273,6 +369,15 @@ class Scenario:
             body["failures"] = tuple(tuple(p) for p in body["failures"])
         if body.get("initial_positions") is not None:
             body["initial_positions"] = tuple(tuple(p) for p in body["initial_positions"])
+        if body.get("area") is not None:
+            body["area"] = tuple(tuple(p) for p in body["area"])
+        if body.get("obstacles") is not None:
+            body["obstacles"] = tuple(tuple(tuple(p) for p in o) for o in body["obstacles"])
+        if body.get("risk_zones") is not None:
+            body["risk_zones"] = tuple((z[0], tuple(tuple(p) for p in z[1]))
+                                       for z in body["risk_zones"])
+        if body.get("risk_raster") is not None:
+            body["risk_raster"] = tuple(tuple(row) for row in body["risk_raster"])
         return cls(**body)
 
     @classmethod
@@ -292,7 +397,8 @@ class Scenario:
             if not f.init:
                 continue
             name, value = f.name, getattr(self, f.name)
-            if value is None or (name in _ROBOT_FIELDS and value == f.default):
+            if (value is None or (name in _OMITTED_AT_DEFAULT and value == f.default)
+                    or (name == "area" and value == square(self.side))):
                 # The robot fields at their default are left out: the plain data of a scenario
                 # from before they existed stays the same, and so do keys hashed from it.
                 continue
@@ -300,8 +406,14 @@ class Scenario:
                 value = [o.to_dict() for o in value]
             elif name == "speeds":
                 value = list(value)
-            elif name in ("initial_positions", "failures"):
+            elif name in ("initial_positions", "failures", "area"):
                 value = [list(p) for p in value]
+            elif name == "obstacles":
+                value = [[list(p) for p in o] for o in value]
+            elif name == "risk_zones":
+                value = [[w, [list(p) for p in poly]] for w, poly in value]
+            elif name == "risk_raster":
+                value = [list(row) for row in value]
             out[name] = value
         return out
 
@@ -311,9 +423,10 @@ def agent_names(n: int) -> list[str]:
     return [f"robot_{i}" for i in range(n)]
 
 
-# Fields whose default to_dict() leaves out (sensing_radius and comm_radius default to None).
-_ROBOT_FIELDS = ("dynamics", "max_turn_rate", "robot_radius", "safety", "failures",
-                 "failure_rate")
+# Fields added after the first release, which to_dict() leaves out at their default
+# (sensing_radius, comm_radius and risk_raster default to None, the area to the square).
+_OMITTED_AT_DEFAULT = ("dynamics", "max_turn_rate", "robot_radius", "safety", "failures",
+                       "failure_rate", "obstacles", "allow_disconnected", "risk_zones")
 
 
 def field_names() -> list[str]:
