@@ -49,6 +49,7 @@ from agents.benchmark_cells import (
     ANALYTIC_POLICIES,
     DEFAULT_HELDOUT,
     HELDOUT_SEED_BASE,
+    OBSTACLE_SCENARIOS,
     REFERENCE_POLICY,
     ROBOT_SCENARIOS,
     ROW_FORMAT,
@@ -171,12 +172,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heldout", type=int, default=DEFAULT_HELDOUT, metavar="K",
                         help=f"held-out randomized scenarios (default {DEFAULT_HELDOUT})")
     parser.add_argument("--scenarios", nargs="+", metavar="NAME",
-                        help="explicit scenarios: paper, randomized-<seed>[-n<N>], each "
-                        "optionally with real-robot modifiers: +unicycle, +r<radius>, +barrier, "
+                        help="explicit scenarios: paper, randomized-<seed>[-n<N>], a map "
+                        "(warehouse, campus, harbour), obstacles-<seed>[-n<N>], each optionally with real-robot modifiers: +unicycle, +r<radius>, +barrier, "
                         "+range, +sense<R>, +comm<r>, +fail<t> (e.g. paper+r1+barrier); "
                         "--robots adds the robots group (overrides --heldout)")
     parser.add_argument("--robots", action="store_true",
                         help="also run the real-robot scenarios: " + ", ".join(ROBOT_SCENARIOS))
+    parser.add_argument("--obstacles", action="store_true",
+                        help="also run the obstacle worlds (the maps and held-out randomized "
+                             "obstacle worlds): " + ", ".join(OBSTACLE_SCENARIOS))
     parser.add_argument("--accident-rate", type=float, default=DEFAULT_ACCIDENT_RATE, metavar="R",
                         help="accidents per second in the response-time episodes; 0 skips them "
                         f"(default {DEFAULT_ACCIDENT_RATE})")
@@ -197,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
         result = run_benchmark(
             args.policies or default_policies(),
             [*(args.scenarios or default_scenarios(args.heldout)),
-             *(ROBOT_SCENARIOS if args.robots else [])],
+             *(ROBOT_SCENARIOS if args.robots else []),
+             *(OBSTACLE_SCENARIOS if args.obstacles else [])],
             args.seeds if args.seeds else list(range(args.episodes)), args.out,
             accident_rate=args.accident_rate,
             overrides={"horizon": args.horizon} if args.horizon else None,

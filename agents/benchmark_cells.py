@@ -28,9 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from tocc_env.maps import MAPS
 from tocc_env.policy import Policy, RandomPolicy, StillPolicy
 from tocc_env.scenario import Scenario
-from tocc_env.scenarios import paper, randomized
+from tocc_env.scenarios import get, paper, randomized, randomized_obstacles
 
 HELDOUT_SEED_BASE = 10_000
 ANALYTIC_POLICIES = ("random", "still", "lloyd", "fixed_time", "greedy", "planner")
@@ -44,6 +45,9 @@ SCENARIO_CHANGES: dict[str, dict[str, Any]] = {"fixed_time_paper": {"saturate": 
 ROW_FORMAT = 1
 ACCIDENT_SUFFIX = "+accidents"
 DEFAULT_HELDOUT = 4
+# Worlds with obstacles: the three maps and held-out randomized obstacle worlds, their own group.
+OBSTACLE_GROUP = "obstacles"
+OBSTACLE_SCENARIOS = (*MAPS, "obstacles-10000", "obstacles-10001", "obstacles-10002")
 # Real-robot variants (scenario_by_name's modifiers): their own group, compared with their base.
 ROBOT_GROUP = "robots"
 ROBOT_SCENARIOS = ("paper+unicycle", "paper+r1", "paper+r1+barrier", "paper+range", "paper+fail30",
@@ -86,6 +90,7 @@ class Cell:
 
 
 _RANDOMIZED = re.compile(r"randomized-(?P<seed>[0-9]+)(?:-n(?P<n>[0-9]+))?")
+_OBSTACLES = re.compile(r"obstacles-(?P<seed>[0-9]+)(?:-n(?P<n>[0-9]+))?")
 _NUMBER = r"(?P<x>[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
 _VALUED = {kind: re.compile(kind + _NUMBER) for kind in ("r", "sense", "comm", "fail")}
 
@@ -93,17 +98,23 @@ _VALUED = {kind: re.compile(kind + _NUMBER) for kind in ("r", "sense", "comm", "
 def _base_scenario(name: str) -> tuple[str, Scenario]:
     if name == "paper":
         return "paper", paper()
-    match = _RANDOMIZED.fullmatch(name)
-    if match:
+    if name in MAPS:
+        return OBSTACLE_GROUP, get(name)
+    for pattern, draw in ((_RANDOMIZED, randomized), (_OBSTACLES, randomized_obstacles)):
+        match = pattern.fullmatch(name)
+        if not match:
+            continue
         seed = int(match["seed"])
-        group = "held-out" if seed >= HELDOUT_SEED_BASE else "randomized"
+        group = ("held-out" if seed >= HELDOUT_SEED_BASE else "randomized")
         n = match["n"]
         if n is not None and int(n) < 1:
             raise ValueError(f"benchmark scenario {name!r}: a team needs at least 1 robot")
-        return group, randomized(seed, n_robots=None if n is None else int(n))
+        world = draw(seed, n_robots=None if n is None else int(n))
+        return (OBSTACLE_GROUP if draw is randomized_obstacles else group), world
     raise ValueError(f"unknown benchmark scenario {name!r}: use 'paper', 'randomized-<seed>' or "
-                     f"'randomized-<seed>-n<N>' (held-out seeds are ≥ {HELDOUT_SEED_BASE}), "
-                     f"optionally with real-robot modifiers after '+' "
+                     f"'randomized-<seed>-n<N>' (held-out seeds are ≥ {HELDOUT_SEED_BASE}), a map "
+                     f"({', '.join(map(repr, MAPS))}) or 'obstacles-<seed>[-n<N>]' (a randomized "
+                     f"obstacle world), optionally with real-robot modifiers after '+' "
                      f"({', '.join(ROBOT_MODIFIERS)})")
 
 
@@ -139,7 +150,10 @@ def robot_modifiers(name: str) -> tuple[str, list[str]]:
 
 def scenario_by_name(name: str) -> tuple[str, Scenario]:
     """``"paper"``, ``"randomized-<seed>"`` or ``"randomized-<seed>-n<N>"`` (a randomized world
-    drawn from that seed with a team of N robots: large teams can be benchmarked) → (scenario group, scenario).
+    drawn from that seed with a team of N robots: large teams can be benchmarked), a map
+    (``"warehouse"``, ``"campus"``, ``"harbour"``) or ``"obstacles-<seed>[-n<N>]"`` (a world of
+    the randomized obstacle family; both in the group ``"obstacles"``) → (scenario group,
+    scenario).
 
     Real-robot modifiers may follow the base, each after a ``+`` (any order, each at most once);
     the scenario then belongs to the group ``"robots"`` (:data:`ROBOT_GROUP`):

@@ -92,10 +92,11 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     """Run one cell and return its row (JSON-safe). A policy that refuses a real-robot scenario
     (``ValueError`` when built for it) raises :class:`PolicyRefused`."""
     robots = has_robot_fields(cell.scenario)
+    walls = cell.scenario.geodesic
     try:
         policy = cell_policy(cell)
     except ValueError as exc:
-        if not robots:
+        if not (robots or walls):
             raise
         raise PolicyRefused(f"{cell.policy} refuses {cell.scenario_name}: {exc}") from exc
     env = tocc_env.parallel_env(cell.scenario, **observation_options(policy))
@@ -123,6 +124,10 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     }
     if robots:   # rows of ideal-point scenarios stay as they were
         row.update(robot_columns(ep, cell))
+    if walls:
+        # Steps after which a robot stood outside free space (in an obstacle or off the area).
+        outside = ~cell.scenario.free_space.contains(ep.positions[1:])
+        row["blocked_steps"] = int(outside.any(axis=1).sum())
     return row
 
 

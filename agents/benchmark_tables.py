@@ -28,6 +28,7 @@ from agents.benchmark_cells import (
     ROBOT_GROUP,
     robot_modifiers,
 )
+from agents.benchmark_obstacles import format_obstacle_table
 from agents.benchmark_run import write_atomic
 from tocc_env.incidents import Accident, summarize
 
@@ -344,6 +345,7 @@ def format_table(rows: list[dict[str, Any]], *, accident_rate: float, workers: i
     robots = summarize_robots(rows)
     if robots is not None:
         lines += format_robot_table(robots)
+    lines += format_obstacle_table(rows)
     lines.append("Notes:")
     lines += [f"- {note}" for note in table_notes(rows, accident_rate=accident_rate,
                                                     workers=workers)]

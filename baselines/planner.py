@@ -91,6 +91,10 @@ class PlannerController(LocalController):
             raise ValueError("the planner plans for the whole team and does not re-plan around "
                              "failed robots yet: run it on a scenario without failures or "
                              "failure_rate")
+        if scenario.geodesic:
+            raise ValueError("the planner's model flies the team in straight lines over the "
+                             "Euclidean partition and does not plan around obstacles yet: run it "
+                             "on a scenario without obstacles or a non-convex area")
         super().__init__(scenario, name="planner", saturate=True, layout=layout)
         self.replan_period = float(replan_period)
         self.restarts = restarts

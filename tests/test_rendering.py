@@ -237,7 +237,7 @@ def test_overlays_draw_where_expected():
 # ---------------------------------------------------------------------------
 # failures, headings, bodies, sensing ranges and collisions
 
-NEW_OPTIONS = ("failed", "headings", "radius", "ranges", "collisions")
+NEW_OPTIONS = ("failed", "headings", "radius", "ranges", "collisions", "obstacles", "area")
 
 
 def _two_robots(size: int = 128):
@@ -448,6 +448,82 @@ def test_new_options_at_and_beyond_corners_do_not_crash():
 
 
 # ---------------------------------------------------------------------------
+# obstacles, the area and nobody's cells
+
+
+def test_obstacle_is_filled_dark_grey_and_outlined():
+    size = 128
+    density, labels, positions, speeds = _scene()
+    positions = np.array([[1.0, 1.0]])
+    speeds = np.array([1.0])
+    square = np.array([[3.0, 3.0], [6.0, 3.0], [6.0, 6.0], [3.0, 6.0]])
+    plain = render_frame(density, labels, positions, speeds, SIDE, size=size)
+    img = render_frame(density, labels, positions, speeds, SIDE, size=size, obstacles=[square])
+    scale = size / SIDE
+    # Inside: the obstacle colour, whatever the field below.
+    inner = img[round((SIDE - 5.5) * scale):round((SIDE - 3.5) * scale),
+                round(3.5 * scale):round(5.5 * scale)]
+    assert np.all(np.abs(inner.astype(int) - rendering._OBSTACLE.astype(int)) <= 1)
+    # The outline on its edge, light against the grey.
+    edge = img[round((SIDE - 4.5) * scale), round(3.0 * scale)]
+    assert edge.min() > 150
+    changed = _changed(img, plain)
+    assert changed.any()
+    # Nothing changes away from it (more than 2 px out).
+    rows, cols = np.nonzero(changed)
+    assert cols.min() >= 3.0 * scale - 2 and cols.max() <= 6.0 * scale + 2
+    assert rows.min() >= (SIDE - 6.0) * scale - 2 and rows.max() <= (SIDE - 3.0) * scale + 2
+    # The marks go over it: a robot on the obstacle still shows.
+    on = render_frame(density, labels, np.array([[4.5, 4.5]]), speeds, SIDE, size=size,
+                      obstacles=[square])
+    assert not _close(on[round((SIDE - 4.5) * scale), round(4.5 * scale)], rendering._OBSTACLE,
+                      tol=10)
+    # Tuples of vertices work as well, and an obstacle past the frame does not crash.
+    same = render_frame(density, labels, positions, speeds, SIDE, size=size,
+                        obstacles=[tuple(map(tuple, square))])
+    np.testing.assert_array_equal(same, img)
+    past = np.array([[-5.0, -5.0], [2.0, -5.0], [2.0, 20.0]])
+    assert render_frame(density, labels, positions, speeds, SIDE, size=33,
+                        obstacles=[past, square]).shape == (33, 33, 3)
+
+
+def test_land_outside_the_area_is_dark_and_the_boundary_outlined():
+    size = 100
+    density, labels, _, _ = _scene()
+    area = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0], [5.0, 10.0], [0.0, 10.0]])
+    plain = render_frame(density, labels, *_empty_team(), SIDE, size=size)
+    img = render_frame(density, labels, *_empty_team(), SIDE, size=size, area=area)
+    # The top right corner is land; the bottom left is untouched but for the outline.
+    assert _close(img[2, 97], rendering._LAND, tol=1)
+    np.testing.assert_array_equal(img[60:-3, 3:60], plain[60:-3, 3:60])   # off the outline
+    # On the cut (x + y = 15, e.g. (7.5, 7.5) → pixel row 25, column 75): the outline.
+    assert img[25, 75].min() > 150
+    # The default square area outlines the frame's edge and changes nothing inside.
+    square = render_frame(density, labels, *_empty_team(), SIDE, size=size,
+                          area=np.array([[0, 0], [SIDE, 0], [SIDE, SIDE], [0, SIDE]]))
+    np.testing.assert_array_equal(square[3:-3, 3:-3], plain[3:-3, 3:-3])
+
+
+def test_nobody_s_cells_are_grey_without_cell_boundaries():
+    n, size = 8, 64
+    density, labels, _, _ = _scene(n)
+    labels = labels.copy()
+    labels[:2, :] = -1          # the bottom two rows of cells: nobody's
+    img = render_frame(density, labels, *_empty_team(), SIDE, size=size)
+    bottom = img[-14:].astype(int)
+    assert np.all(bottom[..., 0] == bottom[..., 1]) and np.all(bottom[..., 1] == bottom[..., 2])
+    # The boundary between robot 0's and robot 1's cells stops where nobody's cells start...
+    above = labels.copy()
+    above[:2] = labels[2]       # the same cells owned as the row above them: no new boundary
+    owned = render_frame(density, above, *_empty_team(), SIDE, size=size)
+    np.testing.assert_array_equal(img[:-16], owned[:-16])
+    # ...and nothing marks the edge between the owned and the nobody's rows.
+    row = img[-17].astype(int)   # the owned row just above the -1 rows
+    ref = owned[-17].astype(int)
+    assert np.array_equal(row, ref)
+
+
+# ---------------------------------------------------------------------------
 # input validation
 
 
@@ -489,6 +565,11 @@ def test_new_options_at_and_beyond_corners_do_not_crash():
         ({"collisions": np.array([[0, 3]])}, "collisions"),
         ({"collisions": np.array([[-1, 0]])}, "collisions"),
         ({"collisions": np.array([[1, 1]])}, "collisions"),
+        ({"obstacles": np.zeros((3, 2))}, "obstacles"),
+        ({"obstacles": [np.zeros((2, 2))]}, r"obstacles\[0\]"),
+        ({"obstacles": [[(1.0, 1.0), (2.0, 1.0), (2.0, np.nan)]]}, r"obstacles\[0\]"),
+        ({"area": np.zeros((2, 2))}, "area"),
+        ({"area": np.array([[0.0, 0.0], [1.0, 0.0], [np.inf, 1.0]])}, "area"),
     ],
 )
 def test_bad_inputs_raise(kwargs, match):

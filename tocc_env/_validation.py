@@ -140,4 +140,10 @@ def check_positions(positions: Any, scenario: Any) -> np.ndarray:
     if outside.size:
         raise ValueError(f"robots {outside.tolist()} are outside Q = [0, {scenario.side}]²: "
                          f"{p[outside].tolist()}")
+    if scenario.geodesic:
+        for i, q in enumerate(p):
+            where = scenario.where_blocked(q)
+            if where:
+                raise ValueError(f"robot {i} at {q.tolist()} is {where}: robots stand in free "
+                                 f"space")
     return p

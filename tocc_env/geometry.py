@@ -126,8 +126,7 @@ def _cell_table(qx, qy, free, verts, vdist, edges, out):
                 best = np.inf
                 for u in range(V):
                     d = vdist[v, u] + seen[u]
-                    if d < best:
-                        best = d
+                    best = min(best, d)
                 out[g, v] = best
 
 
@@ -219,6 +218,8 @@ class FreeSpace:
         self.centres = c
         self.mask = shapely.contains_xy(self.shape, c[None, :], c[:, None])
         self._table: np.ndarray | None = None
+        self._tile_minimum: dict[int, np.ndarray] = {}
+        self._tile_layout: dict[int, tuple[np.ndarray, ...]] = {}
 
     @property
     def table(self) -> np.ndarray:
@@ -229,6 +230,51 @@ class FreeSpace:
                         np.ascontiguousarray(self.vertex_distance), self.edges, out)
             self._table = out
         return self._table
+
+    def tile_minimum(self, tile: int) -> np.ndarray:
+        """(T, T, V): per ``tile``×``tile``-cell tile of the grid (T = ⌈n / tile⌉ per side, row
+        first), the least :attr:`table` distance from each vertex to the tile's free cells: a
+        lower bound the geodesic kernel prunes corners with."""
+        if tile not in self._tile_minimum:
+            n, V = self.resolution, len(self.vertices)
+            nt = -(-n // tile)
+            grid = np.full((nt * tile, nt * tile, V), np.inf)
+            grid[:n, :n] = self.table.reshape(n, n, V)
+            self._tile_minimum[tile] = grid.reshape(nt, tile, nt, tile, V).min(axis=(1, 3))
+        return self._tile_minimum[tile]
+
+    def tile_layout(self, tile: int) -> tuple[np.ndarray, ...]:
+        """The free cells tile by tile, laid out once per ``tile`` for the geodesic kernel.
+
+        Tiles are ``tile``×``tile`` cells, row first (tile ``t = tr·T + tc``, T = ⌈n / tile⌉),
+        and within a tile the free cells come row by row. Returns ``(start, box, x, y, cell,
+        tmin)``: tile t's free cells are ``start[t]:start[t + 1]`` of the (M,) arrays ``x``,
+        ``y`` (their centres) and ``cell`` (their row ``iy·n + ix`` of :attr:`table`, int64);
+        ``box[t]`` (T², 4) is x_min, x_max, y_min, y_max of those centres; ``tmin`` (T², V)
+        is :meth:`tile_minimum` with one row per tile."""
+        if tile not in self._tile_layout:
+            n, V = self.resolution, len(self.vertices)
+            nt = -(-n // tile)
+            iy, ix = np.nonzero(self.mask)            # row-major: iy, then ix
+            t = (iy // tile) * nt + ix // tile
+            order = np.argsort(t, kind="stable")      # tile by tile, row-major inside each
+            iy, ix, t = iy[order], ix[order], t[order]
+            start = np.zeros(nt * nt + 1, dtype=np.int64)
+            np.cumsum(np.bincount(t, minlength=nt * nt), out=start[1:])
+            x = np.ascontiguousarray(self.centres[ix])
+            y = np.ascontiguousarray(self.centres[iy])
+            box = np.zeros((nt * nt, 4))
+            full = np.flatnonzero(start[1:] > start[:-1])
+            if full.size:
+                first = start[full]
+                box[full, 0] = np.minimum.reduceat(x, first)
+                box[full, 1] = np.maximum.reduceat(x, first)
+                box[full, 2] = np.minimum.reduceat(y, first)
+                box[full, 3] = np.maximum.reduceat(y, first)
+            cell = (iy * n + ix).astype(np.int64)
+            tmin = np.ascontiguousarray(self.tile_minimum(tile).reshape(nt * nt, V))
+            self._tile_layout[tile] = (start, box, x, y, cell, tmin)
+        return self._tile_layout[tile]
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(…,) bool: whether each (…, 2) point lies in free space (the boundary counts)."""

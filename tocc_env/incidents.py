@@ -34,7 +34,8 @@ class Accident:
         position: the site (x, y) in Q.
         robot: index of the robot sent; ``None`` while it waits for a free robot.
         dispatch_time: when that robot was sent (``time`` unless every robot was away).
-        distance: ‖p_robot − site‖ when the robot was sent.
+        distance: ‖p_robot − site‖ when the robot was sent (in a world with obstacles, the
+            length of its shortest path in free space).
         arrival_time: when the robot reached the site; ``None`` until then.
         response_time: ``arrival_time − time``; ``None`` until the robot arrives.
     """
@@ -104,6 +105,22 @@ class IncidentManager:
         the border of Q). If T falls inside the step the robot arrives at s + T and holds the
         site for the rest of it. Response time = arrival − occurrence.
 
+    Obstacles:
+        In a geodesic scenario (obstacles, or an area other than Q) accidents happen only in
+        free space: :meth:`add` refuses a site inside an obstacle or outside the area, and the
+        random sites come from ψ, which is zero outside free space. Arrival times are
+        d_free(p_i, q) / v_i, the shortest free-space path over the speed, both for choosing
+        the robot (so an accident with no available robot in its piece of free space waits)
+        and for the flight: the robot sent follows the corners of its shortest path
+        (:meth:`~tocc_env.geometry.FreeSpace.shortest_path` from where it is when sent), leg by
+        leg at top speed, each leg flown as above (exact for the disturbance), turning at a
+        corner within a step when it gets there. Without a disturbance the response time is
+        d_free / v_i. A disturbance can push it off a leg: a move that would cross a wall slides
+        along it (:meth:`~tocc_env.geometry.FreeSpace.slide`), and a robot that has lost sight
+        of its next corner plans its path afresh from where it is. :attr:`flown` marks the
+        robots whose positions :meth:`advance` set this way: their step may turn a corner, so
+        the caller must not slide them again (it slides the covering robots' moves).
+
     Failures:
         A failed robot (:meth:`fail`) is never sent; if it fails on its way, its accident goes
         back to the head of the queue.
@@ -148,6 +165,11 @@ class IncidentManager:
         self.failed = np.zeros(n, dtype=bool)
         self.log: list[Accident] = []
         self._queue: deque[int] = deque()
+        # Geodesic worlds: the free space, and each flying robot's corners still ahead.
+        self._free = scenario.free_space if scenario.geodesic else None
+        self._legs: list[np.ndarray | None] = [None] * n
+        self._slip = np.zeros((n, 2))   # how far walls moved each flown robot this step
+        self.flown = np.zeros(n, dtype=bool)
         self._next = self._gap()
 
     # ---- public --------------------------------------------------------------------------------
@@ -157,15 +179,23 @@ class IncidentManager:
         The robot sent (if any is available) starts flying at the next step.
 
         Raises:
-            ValueError: if ``position`` is not a finite point of Q = [0, side]².
+            ValueError: if ``position`` is not a finite point of Q = [0, side]², or (in a
+                world with obstacles) not in free space: inside an obstacle or outside the area.
         """
         x, y = point(position, "accident position")
-        side = self.scenario.side
+        sc = self.scenario
+        side = sc.side
         if not (0.0 <= x <= side and 0.0 <= y <= side):
             raise ValueError(f"accident position ({x}, {y}) is outside Q = [0, {side}]²; "
                              f"allowed: 0 <= x, y <= {side}")
+        if self._free is not None:
+            where = sc.where_blocked((x, y))
+            if where:
+                raise ValueError(f"accident position ({x}, {y}) is {where}: accidents happen "
+                                 f"in free space")
         k = self._occur(t, (x, y))
-        self._dispatch(k, positions, t)
+        if self._dispatch(k, positions, t) is None:
+            self._queue.append(k)
         return self.log[k]
 
     def advance(self, positions: np.ndarray, velocity: np.ndarray, t: float, period: float
@@ -174,7 +204,12 @@ class IncidentManager:
         ``velocity`` (N, 2) m/s, dispatched robots overriding theirs.
 
         Returns the new positions, the velocity actually commanded (for a robot dispatched
-        during the step: its mean over the step) and the accidents reached during the step.
+        during the step: its mean over the step; a wall's push on a flown robot is not part of
+        it) and the accidents reached during the step.
+
+        In a geodesic scenario the covering robots' positions are returned as the dynamics
+        move them, for the caller to slide along walls; the robots in :attr:`flown` are already
+        where their free-space flight leaves them and must be kept as they are.
         """
         sc = self.scenario
         end = t + period
@@ -182,6 +217,8 @@ class IncidentManager:
         velocity = velocity.copy()
         moved = self.dispatched.copy()
         reached: list[Accident] = []
+        if self._free is not None:
+            self._slip[:] = 0.0
         for i in np.flatnonzero(moved):
             self._move(i, positions[i], t, period, new, reached)
         while self._next < end:
@@ -190,19 +227,32 @@ class IncidentManager:
             k = self._occur(tau, tuple(float(c) for c in sc.risk.sample(self._rng, tau, 1)[0]))
             # Robots still covering are on their zero-order-hold path at tau.
             here = integrate(positions, velocity, sc, t, tau - t)
+            if self._free is not None:   # ... stopped by the walls as the caller's slide will
+                here = self._free.slide(positions, here)
             i = self._dispatch(k, here, tau)
-            if i is not None:
+            if i is None:
+                self._queue.append(k)
+            else:
                 moved[i] = True
                 self._move(i, here[i], tau, end - tau, new, reached)
+        self.flown = moved.copy()
         if moved.any():
             velocity[moved] = (new[moved] - positions[moved]
                                - sc.disturbance_displacement(t, period)) / period
+            if self._free is not None:   # a wall's push is not part of the command
+                velocity[moved] -= self._slip[moved] / period
         back = (self._phase == _ON_SITE) & (self._release <= end + _TIME_TOL)
         if back.any():
             self._phase[back] = _COVERING
             self._job[back] = -1
             self.dispatched[back] = False
-        self._drain(new, end)
+        if self._queue:
+            if self._free is not None:   # covering robots where the caller's slide puts them
+                slid = self._free.slide(positions, new)
+                slid[moved] = new[moved]
+                self._drain(slid, end)
+            else:
+                self._drain(new, end)
         return new, velocity, tuple(reached)
 
     def fail(self, robot: int, positions: np.ndarray, t: float) -> None:
@@ -215,13 +265,21 @@ class IncidentManager:
             self._queue.appendleft(int(k))
         self._phase[robot] = _COVERING
         self._job[robot] = -1
+        self._legs[robot] = None
         self.dispatched[robot] = False
         self._drain(positions, t)
 
     def _drain(self, positions: np.ndarray, t: float) -> None:
-        """Send the oldest waiting accidents to the robots available at time ``t``."""
+        """Send the oldest waiting accidents to the robots available at time ``t``; one that
+        no available robot can reach (another piece of free space) keeps its place."""
+        skipped: deque[int] = deque()
         while self._queue and not (self.dispatched | self.failed).all():
-            self._dispatch(self._queue.popleft(), positions, t)
+            k = self._queue.popleft()
+            if self._dispatch(k, positions, t) is None:
+                skipped.append(k)
+        if skipped:
+            skipped.extend(self._queue)
+            self._queue = skipped
 
     def assignment(self, robot: int) -> Accident | None:
         """The accident ``robot`` is answering, or ``None`` while it covers."""
@@ -249,22 +307,42 @@ class IncidentManager:
         return len(self.log) - 1
 
     def _dispatch(self, k: int, positions: np.ndarray, t: float) -> int | None:
-        """Send the fastest-arriving available robot to accident ``k``, or queue the accident."""
+        """Send the fastest-arriving available robot to accident ``k``; ``None`` (the caller
+        queues it) when no available robot can get there."""
         site = np.array(self.log[k].position)
+        if self._free is not None:
+            return self._dispatch_free(k, site, positions, t)
         d = positions - site
         # Squared times in the partition kernel's order of operations, so both agree on ties.
         t2 = (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) * self._weights
         t2[self.dispatched | self.failed] = np.inf
         i = int(np.argmin(t2))
         if not math.isfinite(t2[i]):
-            self._queue.append(k)
             return None
+        self._send(i, k, t, float(math.hypot(d[i, 0], d[i, 1])))
+        return i
+
+    def _dispatch_free(self, k: int, site: np.ndarray, positions: np.ndarray, t: float
+                       ) -> int | None:
+        """:meth:`_dispatch` by free-space arrival times d_free(p_i, q) / v_i."""
+        free = self._free
+        away = self.dispatched | self.failed
+        dist = np.full(len(positions), np.inf)
+        for i in np.flatnonzero(~away):
+            dist[i] = free.distance(positions[i], site)
+        t2 = dist * dist * self._weights
+        i = int(np.argmin(t2))
+        if not math.isfinite(t2[i]):
+            return None
+        self._legs[i] = free.shortest_path(positions[i], site)[1:]
+        self._send(i, k, t, float(dist[i]))
+        return i
+
+    def _send(self, i: int, k: int, t: float, distance: float) -> None:
         self._phase[i] = _FLYING
         self._job[i] = k
         self.dispatched[i] = True
-        self.log[k] = replace(self.log[k], robot=i, dispatch_time=float(t),
-                              distance=float(math.hypot(d[i, 0], d[i, 1])))
-        return i
+        self.log[k] = replace(self.log[k], robot=i, dispatch_time=float(t), distance=distance)
 
     def _move(self, i: int, p: np.ndarray, s: float, duration: float, new: np.ndarray,
               reached: list[Accident]) -> None:
@@ -274,21 +352,58 @@ class IncidentManager:
         if self._phase[i] == _ON_SITE:
             new[i] = site
             return
+        if self._free is not None:
+            self._move_free(i, k, np.array(p, dtype=float), s, duration, new, reached)
+            return
         sc = self.scenario
         lead = self._arrival_time(site - p, s, self._speeds[i])
         if lead <= duration:
             new[i] = site
-            arrival = s + lead
-            self._phase[i] = _ON_SITE
-            self._release[i] = arrival + sc.dwell_time
-            record = replace(self.log[k], arrival_time=arrival,
-                             response_time=arrival - self.log[k].time)
-            self.log[k] = record
-            reached.append(record)
+            self._arrive(i, k, s + lead, reached)
             return
         u = (site - p - sc.disturbance_displacement(s, lead)) / lead
         new[i] = np.clip(p + u * duration + sc.disturbance_displacement(s, duration),
                          0.0, sc.side)
+
+    def _arrive(self, i: int, k: int, arrival: float, reached: list[Accident]) -> None:
+        self._phase[i] = _ON_SITE
+        self._release[i] = arrival + self.scenario.dwell_time
+        self._legs[i] = None
+        record = replace(self.log[k], arrival_time=arrival,
+                         response_time=arrival - self.log[k].time)
+        self.log[k] = record
+        reached.append(record)
+
+    def _move_free(self, i: int, k: int, p: np.ndarray, s: float, duration: float,
+                   new: np.ndarray, reached: list[Accident]) -> None:
+        """:meth:`_move` in a geodesic world: leg by leg along the corners of the shortest
+        free-space path, each leg flown in its least time against the disturbance."""
+        sc, free = self.scenario, self._free
+        legs = self._legs[i]
+        if legs is None or not free.in_sight(p, legs[0]):
+            # Pushed off its path (or sent without one): plan afresh from where it is.
+            legs = free.shortest_path(p, np.array(self.log[k].position))[1:]
+        speed = self._speeds[i]
+        while True:
+            corner = legs[0]
+            lead = self._arrival_time(corner - p, s, speed)
+            if lead <= duration:
+                p, s, duration = corner, s + lead, duration - lead
+                legs = legs[1:]
+                if not len(legs):   # the last corner is the site
+                    new[i] = p
+                    self._arrive(i, k, s, reached)
+                    return
+                continue
+            u = (corner - p - sc.disturbance_displacement(s, lead)) / lead
+            end = p + u * duration + sc.disturbance_displacement(s, duration)
+            if not free.in_sight(p, end):   # the disturbance pushes it into a wall
+                slid = free.slide(p[None], end[None])[0]
+                self._slip[i] = slid - end
+                end = slid
+            new[i] = end
+            self._legs[i] = legs
+            return
 
     def _arrival_time(self, offset: np.ndarray, s: float, speed: float) -> float:
         """Least T with ‖offset − D(s, T)‖ = speed·T: the flight time to a site at ``offset``."""

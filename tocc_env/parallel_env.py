@@ -30,7 +30,8 @@ def resolve_scenario(scenario: str | Scenario | RandomizedFamily, overrides: dic
         return scenario.replace(**overrides) if overrides else scenario
     if isinstance(scenario, RandomizedFamily):
         if overrides:
-            return RandomizedFamily(scenario.n_robots, {**dict(scenario.changes), **overrides})
+            return RandomizedFamily(scenario.n_robots, {**dict(scenario.changes), **overrides},
+                                    obstacles=scenario.obstacles)
         return scenario
     raise TypeError(f"scenario must be a preset name ('paper', 'randomized'), a Scenario or a "
                     f"RandomizedFamily, got {type(scenario).__name__}")

@@ -98,6 +98,9 @@ class CellStats:
         labels: (n, n) int32 owner of each grid cell, ``labels[iy, ix]``.
         marginal: (N,) ``H_t(without i) − H_t`` (``inf`` for a sole active robot), if requested.
         mean_time: (N,) ``∫_{V_i} t_i ψ``, if requested.
+        gradient: (N, 2) ``∂H_t/∂p_i``, from the geodesic kernel
+            (:func:`~tocc_env.geodesic.geodesic_partition`); ``None`` from the Euclidean one,
+            where it is ``(2/v_i²) M_i (p_i − C_i)`` (eq. 10).
     """
 
     mass: np.ndarray
@@ -108,6 +111,7 @@ class CellStats:
     labels: np.ndarray
     marginal: np.ndarray | None = None
     mean_time: np.ndarray | None = None
+    gradient: np.ndarray | None = None
 
     @property
     def time_cost(self) -> float:

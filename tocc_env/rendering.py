@@ -5,8 +5,9 @@ This module holds everything that turns an environment state into pixels:
 * :func:`render_frame` draws one RGB frame (risk field, generalized Voronoi
   cell boundaries, robots coloured by top speed, risk objects, cell
   centroids, dispatched robots and open accidents; optionally failed robots,
-  unicycle headings, robot bodies, sensing ranges and collisions) with numpy
-  alone, so it is cheap enough to call every step and needs no display;
+  unicycle headings, robot bodies, sensing ranges, collisions, obstacles and
+  the land outside a non-square area) with numpy alone, so it is cheap enough
+  to call every step and needs no display;
 * :func:`speed_colors` gives the robot colours, so legends and plots made
   elsewhere match the frames;
 * :func:`write_gif` writes a sequence of frames to an animated GIF atomically;
@@ -75,6 +76,11 @@ _OBJECT = np.array([255.0, 96.0, 200.0], dtype=np.float32)
 # Darker than the speed ramp's neutral middle (#dddcdc), so a failed robot never
 # reads as a mid-speed one even before its cross is noticed.
 _FAILED = np.array([128.0, 128.0, 128.0], dtype=np.float32)
+# The world's walls: obstacles dark grey, the land outside the area darker and greener, both
+# outlined in a light grey that reads against the dark end of viridis.
+_OBSTACLE = np.array([78.0, 78.0, 84.0], dtype=np.float32)
+_LAND = np.array([40.0, 46.0, 38.0], dtype=np.float32)
+_WALL = np.array([214.0, 214.0, 220.0], dtype=np.float32)
 
 _MIN_SIZE = 16
 
@@ -160,6 +166,26 @@ def _check_collisions(value: Any, n: int) -> np.ndarray:
             f"collisions must pair two different robots, got {pairs[same][0].tolist()}"
         )
     return pairs.astype(np.intp)
+
+
+def _check_polygons(name: str, value: Any) -> tuple[tuple[tuple[float, float], ...], ...]:
+    """Obstacles as a tuple of vertex tuples (hashable, for the cached rasterization)."""
+    if isinstance(value, np.ndarray) and value.ndim == 2:
+        raise ValueError(f"{name} must be a sequence of (K, 2) vertex arrays, one per polygon, "
+                         f"got one array of shape {value.shape}")
+    out = []
+    for k, poly in enumerate(value):
+        out.append(_check_polygon(f"{name}[{k}]", poly))
+    return tuple(out)
+
+
+def _check_polygon(name: str, value: Any) -> tuple[tuple[float, float], ...]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3:
+        raise ValueError(f"{name} must be (K, 2) vertices with K >= 3, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return tuple((float(x), float(y)) for x, y in arr)
 
 
 def _check_size(size: Any) -> int:
@@ -342,6 +368,80 @@ def _square(canvas, px, py, half_side, layers) -> None:
     _layers(canvas, sl, np.abs(np.maximum(np.abs(dx), np.abs(dy)) - half_side), layers)
 
 
+def _polygon_field(poly: np.ndarray, x0: int, x1: int, y0: int, y1: int) -> np.ndarray:
+    """Signed distance (px) from the pixel centres of rows y0:y1, columns x0:x1 to the polygon
+    ``poly`` (K, 2) in pixel coordinates: negative inside, positive outside (even-odd rule)."""
+    xs = np.arange(x0, x1, dtype=np.float64)[None, :] + 0.5
+    ys = np.arange(y0, y1, dtype=np.float64)[:, None] + 0.5
+    best = np.full((y1 - y0, x1 - x0), np.inf)
+    inside = np.zeros((y1 - y0, x1 - x0), dtype=bool)
+    nxt = np.roll(poly, -1, axis=0)
+    for (ax, ay), (bx, by) in zip(poly, nxt):
+        ex, ey = bx - ax, by - ay
+        length2 = ex * ex + ey * ey
+        t = np.clip(((xs - ax) * ex + (ys - ay) * ey) / length2, 0.0, 1.0) if length2 > 0 else 0.0
+        dx, dy = xs - ax - t * ex, ys - ay - t * ey
+        np.minimum(best, dx * dx + dy * dy, out=best)
+        if ay != by:   # a crossing of the ray to +x from each pixel centre
+            up = (ay <= ys) != (by <= ys)
+            hit = xs < ax + (ys - ay) * (ex / ey)
+            inside ^= up & hit
+    dist = np.sqrt(best)
+    return np.where(inside, -dist, dist)
+
+
+@lru_cache(maxsize=32)
+def _world_layers(obstacles, area, side: float, size: int, unit: float):
+    """The static wall layers of a world at one frame size: a list of (flat indices of the
+    pixels covered whole, flat indices of those covered in part, their coverage (float32),
+    colour), fill then outline, land first (cached: worlds are static)."""
+    scale = size / side
+    out = []
+    outline = 0.9 * unit
+
+    def to_px(poly):
+        p = np.asarray(poly, dtype=np.float64)
+        return np.stack([p[:, 0] * scale, (side - p[:, 1]) * scale], axis=1)
+
+    def paint(fill, edge, sl, fill_color):
+        (ys, xs) = sl
+        index = (np.arange(ys.start, ys.stop)[:, None] * size
+                 + np.arange(xs.start, xs.stop)[None, :])
+        for cover, color in ((fill, fill_color), (edge, _WALL)):
+            solid = cover >= 1.0
+            part = (cover > 0.0) & ~solid
+            out.append((index[solid], index[part], cover[part].astype(np.float32), color))
+
+    if area is not None:
+        dist = _polygon_field(to_px(area), 0, size, 0, size)
+        paint(np.clip(dist + 0.5, 0.0, 1.0), np.clip(outline + 0.5 - np.abs(dist), 0.0, 1.0),
+              (slice(0, size), slice(0, size)), _LAND)
+    for poly in obstacles:
+        p = to_px(poly)
+        pad = outline + 2.0
+        x0 = max(0, int(np.floor(p[:, 0].min() - pad)))
+        x1 = min(size, int(np.ceil(p[:, 0].max() + pad)) + 1)
+        y0 = max(0, int(np.floor(p[:, 1].min() - pad)))
+        y1 = min(size, int(np.ceil(p[:, 1].max() + pad)) + 1)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        dist = _polygon_field(p, x0, x1, y0, y1)
+        paint(np.clip(0.5 - dist, 0.0, 1.0), np.clip(outline + 0.5 - np.abs(dist), 0.0, 1.0),
+              (slice(y0, y1), slice(x0, x1)), _OBSTACLE)
+    return out
+
+
+def _draw_world(canvas: np.ndarray, layers) -> None:
+    """Paint :func:`_world_layers`: the pixels a layer covers whole take its colour, the
+    others (its anti-aliased rim) blend toward it."""
+    flat = canvas.reshape(-1, 3)
+    for solid, at, cover, color in layers:
+        flat[solid] = color.astype(np.uint8)
+        region = flat[at].astype(np.float32)
+        region += cover[:, None] * (color - region)
+        flat[at] = np.clip(region + 0.5, 0.0, 255.0).astype(np.uint8)
+
+
 def _cross(canvas, px, py, arm, layers, *, diagonal: bool) -> None:
     pad = layers[0][0]
     hit = _box(canvas, px, py, arm + pad + 1.0)
@@ -380,6 +480,8 @@ def render_frame(
     radius: float | None = None,
     ranges: np.ndarray | float | None = None,
     collisions: np.ndarray | None = None,
+    obstacles: Sequence[np.ndarray] | None = None,
+    area: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw one frame of the coverage scene as a ``(size, size, 3)`` uint8 image.
 
@@ -390,7 +492,10 @@ def render_frame(
         at ``((ix + .5) h, (iy + .5) h)``, ``h = side / n``.
     labels
         ``(n, n)`` owner robot of each grid cell (same indexing); boundaries
-        are drawn wherever neighbouring pixels have different owners.
+        are drawn wherever neighbouring pixels have different owners.  A label
+        of −1 (a cell outside free space, or in a piece of it no robot can
+        reach) is nobody's: it is drawn in grey, its risk colour desaturated,
+        with no cell boundary around it.
     positions, speeds
         ``(N, 2)`` robot positions in metres and ``(N,)`` top speeds; robots
         are discs coloured slowest (blue) to fastest (red), see :func:`speed_colors`.
@@ -425,9 +530,16 @@ def render_frame(
     collisions
         ``(K, 2)`` int pairs of robot indices currently overlapping, joined
         by a red segment drawn over the robots.
+    obstacles
+        The obstacles, a sequence of ``(K, 2)`` vertex arrays in metres, drawn
+        filled dark grey with a light outline, under every mark.
+    area
+        ``(K, 2)`` vertices of the outer boundary of the free space; the land
+        outside it is drawn dark and the boundary outlined.
 
-    All five are drawn only when given: leaving them ``None`` gives exactly
-    the frame drawn without them.
+    All seven are drawn only when given: leaving them ``None`` gives exactly
+    the frame drawn without them.  The walls' pixels are computed once per
+    world and frame size (cached).
     """
     size = _check_size(size)
     side = float(side)
@@ -466,6 +578,8 @@ def render_frame(
     body = None if radius is None else _check_radius(radius)
     sense = None if ranges is None else _check_ranges(ranges, n_robots)
     hits = None if collisions is None else _check_collisions(collisions, n_robots)
+    walls = () if obstacles is None else _check_polygons("obstacles", obstacles)
+    outer = None if area is None else _check_polygon("area", area)
 
     if density_max is None:
         top = float(dens.max())
@@ -482,13 +596,23 @@ def render_frame(
     lut_top = len(RISK_LUT) - 1
     idx = np.clip(dens * (lut_top / top), 0.0, lut_top).astype(np.intp)
     rows, cols = _upsample_index(dens.shape[0], dens.shape[1], size)
-    canvas = RISK_LUT[idx].take(rows, axis=0).take(cols, axis=1)
+    colored = RISK_LUT[idx]
+    nobody = lab < 0
+    if nobody.any():   # nobody's cells: their risk colour in grey, lifted toward mid-grey
+        lum = colored[nobody].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+        colored[nobody] = np.clip(0.5 * lum + 110.0 + 0.5, 0.0, 255.0).astype(np.uint8)[:, None]
+    canvas = colored.take(rows, axis=0).take(cols, axis=1)
 
     # Boundaries on the upsampled labels so they sit exactly on grid-cell edges.
     lab_up = lab.take(rows, axis=0).take(cols, axis=1)
     edge = np.zeros((size, size), dtype=bool)
-    edge[:, :-1] = lab_up[:, :-1] != lab_up[:, 1:]
-    edge[:-1, :] |= lab_up[:-1, :] != lab_up[1:, :]
+    if nobody.any():   # only between two robots' cells
+        owned = lab_up >= 0
+        edge[:, :-1] = (lab_up[:, :-1] != lab_up[:, 1:]) & owned[:, :-1] & owned[:, 1:]
+        edge[:-1, :] |= (lab_up[:-1, :] != lab_up[1:, :]) & owned[:-1, :] & owned[1:, :]
+    else:
+        edge[:, :-1] = lab_up[:, :-1] != lab_up[:, 1:]
+        edge[:-1, :] |= lab_up[:-1, :] != lab_up[1:, :]
     # flatnonzero is ~10x faster than a 2-D nonzero on a mostly-False mask.
     flat = canvas.reshape(-1, 3)
     at = np.flatnonzero(edge)
@@ -505,6 +629,10 @@ def render_frame(
     robot_r = max(3.0, 0.015 * size)
 
     px, py = to_px(pos)
+
+    # The walls over the field and the cells, under every mark.
+    if walls or outer is not None:
+        _draw_world(canvas, _world_layers(walls, outer, side, size, unit))
 
     # Sensing rings go first: they are large and faint, and must not hide any mark.
     if sense is not None:

@@ -236,6 +236,10 @@ class Scenario:
         if not self.geodesic:
             return
         check_world(self.side, self.area, self.obstacles, self.allow_disconnected)
+        if self.range_limited:
+            raise ValueError("sensing_radius and comm_radius do not take obstacles yet: the "
+                             "range-limited cells are Euclidean (leave both None with obstacles "
+                             "or a non-convex area)")
         if self.initial_positions is not None:
             for i, p in enumerate(self.initial_positions):
                 where = self.where_blocked(p)
@@ -326,10 +330,13 @@ class Scenario:
 
     @property
     def risk(self):
-        """The scenario's :class:`~tocc_env.risk.RiskField` (built once)."""
+        """The scenario's :class:`~tocc_env.risk.RiskField` (built once), with its static risk
+        layers and, in a geodesic world, zero outside the free space."""
         if "risk" not in self._cache:
             from tocc_env.risk import RiskField
-            self._cache["risk"] = RiskField(self.side, self.resolution, self.base_risk, self.objects)
+            self._cache["risk"] = RiskField(
+                self.side, self.resolution, self.base_risk, self.objects, zones=self.risk_zones,
+                raster=self.risk_raster, free=self.free_space if self.geodesic else None)
         return self._cache["risk"]
 
     def disturbance_at(self, t: float) -> np.ndarray:
@@ -389,6 +396,25 @@ class Scenario:
             import tomli as tomllib
         with open(path, "rb") as fh:
             return cls.from_dict(tomllib.load(fh))
+
+    @classmethod
+    def from_geojson(cls, path: str | FilePath, **changes: Any) -> Scenario:
+        """Read a map from a GeoJSON FeatureCollection: features of role ``"area"``,
+        ``"obstacle"`` and ``"risk"``, other fields in its ``"tocc"`` member; ``changes``
+        replace fields (the format: :mod:`tocc_env.maps`)."""
+        from tocc_env.maps import from_geojson
+        return from_geojson(path, **changes)
+
+    @classmethod
+    def from_image(cls, path: str | FilePath, side: float = 100.0,
+                   risk: str | FilePath | None = None, threshold: float = 0.5,
+                   **changes: Any) -> Scenario:
+        """Read a map from an occupancy image (dark pixels, value/255 < ``threshold``, are
+        obstacles; the longer edge is ``side`` m), with an optional greyscale ``risk`` image as
+        ``risk_raster``; keywords ``risk_scale``, ``simplify`` and scenario fields as in
+        :func:`tocc_env.maps.from_image`."""
+        from tocc_env.maps import from_image
+        return from_image(path, side, risk, threshold, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (JSON-safe) that ``from_dict`` reads back to an equal scenario."""

@@ -15,10 +15,12 @@ import math
 from typing import Any
 
 import numpy as np
+import shapely
 from numba import njit
 
 from tocc_env._validation import positive_float
 from tocc_env.dynamics import _advance
+from tocc_env.geodesic import descent_points, geodesic_partition
 from tocc_env.incidents import Accident, IncidentManager
 from tocc_env.observation import ObservationLayout, _fill
 from tocc_env.partition import (
@@ -29,6 +31,7 @@ from tocc_env.partition import (
     _message,
     _tile_coords,
     _uses_parallel,
+    partition,
 )
 from tocc_env.risk import _separable_grid
 from tocc_env.robots import RobotTeam, needs_team
@@ -129,8 +132,7 @@ class CoverageSim:
         self.incidents = IncidentManager(sc, self._incident_rng) if self._incident_rng else None
         self.team = RobotTeam(sc, rng) if needs_team(sc) else None
         self._enter(start, 0)
-        self._prev_centroids = (self.stats.centroid if self.limited is None
-                                else self.limited.centroid).copy()
+        self._prev_centroids = self.observed_centroids.copy()
         return self.observations()
 
     def restore(self, positions: np.ndarray, steps: int, prev_centroids: np.ndarray,
@@ -176,6 +178,7 @@ class CoverageSim:
         act = np.ascontiguousarray(actions, dtype=np.float64)
         if act.shape != self.positions.shape:
             raise ValueError(f"actions must have shape {self.positions.shape}, got {act.shape}")
+        before = self.positions
         if self.team is not None:
             self.positions, self.velocity, self.resolved = self.team.step(
                 act, self.positions, self.time, (self.steps + 1) * period, self.incidents)
@@ -189,11 +192,17 @@ class CoverageSim:
             else:
                 self.positions, self.velocity, self.resolved = self.incidents.advance(
                     self.positions, self.velocity, self.time, period)
+        if sc.geodesic:
+            # Walls stop and deflect the covering robots; dispatched ones already flew their
+            # free-space paths (corners can fall within the step, where a slide would stop them).
+            slid = sc.free_space.slide(before, self.positions)
+            if self.incidents is not None:
+                slid[self.incidents.flown] = self.positions[self.incidents.flown]
+            self.positions = slid
         self.steps += 1
         # Whole steps times the period, not a running sum, so t stays exact over long episodes.
         self.time = self.steps * period
-        self._prev_centroids = (self.stats.centroid if self.limited is None
-                                else self.limited.centroid)
+        self._prev_centroids = self.observed_centroids
         obs = self._update()
         return obs, self.rewards(), self.steps >= sc.max_steps
 
@@ -201,21 +210,24 @@ class CoverageSim:
         """ψ, the partition and H_t at the current state, and the observations as
         :meth:`observations` builds them (with the previous centroids as they are now)."""
         sc, layout = self.scenario, self.layout
-        risk = sc.risk
-        h, co, parallel = self._grid
         active = self._covering()
         marginal = self.reward == "marginal"
-        labels = np.empty(self.density.shape, dtype=np.int32)
         obs = np.empty((self.n, layout.size), dtype=np.float32)
-        code, sums, cen, adj, pairs, self.time_cost, self.rms_response_time = _refresh(
-            *risk.grid_arguments(self.time), self.density, self.positions, self._speeds, h, co,
-            _ALL_ACTIVE if active is None else active, marginal, parallel, False, True, labels, obs,
-            sc.side, self.time / sc.horizon, self._prev_centroids, sc.step_period,
-            self.dispatched, layout.n_neighbors)
-        if code:
-            raise ValueError(_message(code))
-        self.stats = CellStats(sums[0], cen, sums[1], pairs, adj, labels,
-                               sums[2] if marginal else None)
+        if sc.geodesic or sc.static_risk:
+            self._update_world(obs, active, marginal)
+        else:
+            h, co, parallel = self._grid
+            labels = np.empty(self.density.shape, dtype=np.int32)
+            code, sums, cen, adj, pairs, self.time_cost, self.rms_response_time = _refresh(
+                *sc.risk.grid_arguments(self.time), self.density, self.positions, self._speeds,
+                h, co, _ALL_ACTIVE if active is None else active, marginal, parallel, False, True,
+                labels, obs, sc.side, self.time / sc.horizon, self._prev_centroids,
+                sc.step_period, self.dispatched, layout.n_neighbors)
+            if code:
+                raise ValueError(_message(code))
+            self.stats = CellStats(sums[0], cen, sums[1], pairs, adj, labels,
+                                   sums[2] if marginal else None)
+        labels = self.stats.labels
         if sc.range_limited:
             return self._limited_observations(obs)
         if layout.patch:
@@ -224,6 +236,37 @@ class CoverageSim:
         if self.team is not None and self.team.unicycle:
             obs[:, layout.slices["heading"]] = layout.headings(self.team.headings)
         return obs
+
+    def _update_world(self, obs: np.ndarray, active: np.ndarray | None, marginal: bool) -> None:
+        """:meth:`_update`'s ψ, partition, H_t and fixed observation entries in a world with
+        obstacles or a static risk layer: ψ from the :class:`~tocc_env.risk.RiskField` (zero
+        outside free space), the geodesic partition where obstacles bend the paths, and the
+        descent points (:func:`~tocc_env.geodesic.descent_points`) as the observed centroids."""
+        sc, layout = self.scenario, self.layout
+        sc.risk.grid(self.time, out=self.density)
+        if sc.geodesic:
+            self.stats = geodesic_partition(self.positions, self._speeds, self.density,
+                                            sc.free_space, active=active, marginal=marginal)
+        else:
+            self.stats = partition(self.positions, self._speeds, self.density, sc.side,
+                                   active=active, marginal=marginal)
+        st = self.stats
+        self.time_cost, self.rms_response_time = _team_summary(st.cost, st.mass)
+        _fill(obs, self.positions, self._speeds, sc.side, self.time / sc.horizon,
+              self.observed_centroids, self._prev_centroids, sc.step_period, st.mass, st.cost,
+              st.adjacency, self.dispatched, layout.n_neighbors)
+
+    @property
+    def observed_centroids(self) -> np.ndarray:
+        """(N, 2) the centroids the observations hold: the range-limited cells' where ranges
+        are limited, the descent points where obstacles bend the paths (the point each robot's
+        ∂H_t/∂p_i points away from, the centroid where its cell is in sight), else the cells'."""
+        if self.limited is not None:
+            return self.limited.centroid
+        st = self.stats
+        if st.gradient is not None:
+            return descent_points(st, self.positions, self._speeds)
+        return st.centroid
 
     def _limited_observations(self, obs: np.ndarray) -> np.ndarray:
         """The observations of range-limited robots (see :mod:`tocc_env.sensing`): every entry
@@ -311,7 +354,8 @@ class CoverageSim:
         cells = self.stats if self.limited is None else self.limited
         return self.layout.build(
             positions=self.positions, speeds=self._speeds, side=sc.side, horizon=sc.horizon,
-            time=self.time, centroids=cells.centroid, prev_centroids=self._prev_centroids,
+            time=self.time, centroids=self.observed_centroids,
+            prev_centroids=self._prev_centroids,
             period=sc.step_period, mass=cells.mass, cost=cells.cost,
             adjacency=cells.adjacency, dispatched=self.dispatched, density=self.density,
             labels=self.stats.labels, out=out,
@@ -386,7 +430,7 @@ class CoverageSim:
                             objects=sc.risk.centers(self.time), centroids=st.centroid,
                             dispatched=self.dispatched,
                             accidents=None if self.incidents is None else self.incidents.open_sites(),
-                            size=size, **self._robot_marks())
+                            size=size, **self._robot_marks(), **self._world_marks())
 
     def _robot_marks(self) -> dict[str, Any]:
         """What :func:`~tocc_env.rendering.render_frame` draws of real robots: failed ones,
@@ -405,6 +449,12 @@ class CoverageSim:
             close = np.hypot(gap[..., 0], gap[..., 1]) < 2 * sc.robot_radius
             marks["collisions"] = np.argwhere(np.triu(close, 1))
         return marks
+
+    def _world_marks(self) -> dict[str, Any]:
+        """What :func:`~tocc_env.rendering.render_frame` draws of the world's walls: the
+        obstacles and the area, where the scenario has them."""
+        sc = self.scenario
+        return {"obstacles": sc.obstacles, "area": sc.area} if sc.geodesic else {}
 
     def state(self) -> np.ndarray:
         """Global state for centralized critics: see :meth:`state_size`."""
@@ -454,27 +504,32 @@ def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,
     if positions is not None:
         return sc, np.array(positions, dtype=float)
     if sc.initial_positions is None:
-        if sc.robot_radius > 0:
+        if sc.robot_radius > 0 or sc.geodesic:
             return sc, apart(sc, rng)
         return sc, rng.uniform(0.0, sc.side, size=(sc.n_robots, 2))
     return sc, np.array(sc.initial_positions, dtype=float)
 
 
 def apart(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
-    """(N, 2) uniform start positions in Q, no two robots closer than their bodies allow:
-    2·robot_radius, plus four lookaheads for unicycles (so that the points a safety filter keeps
-    apart start apart too). Each robot is drawn again until it clears the ones before it."""
+    """(N, 2) uniform start positions in free space, no two robots closer than their bodies
+    allow: 2·robot_radius, plus four lookaheads for unicycles (so that the points a safety filter
+    keeps apart start apart too), and with a body, at least its radius from every wall. Each
+    robot is drawn again until it stands free and clears the ones before it."""
     sc = scenario
     gap = 2 * sc.robot_radius + (4 * DEFAULT_LOOKAHEAD if sc.dynamics == "unicycle" else 0.0)
+    room = sc.free_space.shape.buffer(-sc.robot_radius) if sc.geodesic else None
     out = np.empty((sc.n_robots, 2))
     for i in range(sc.n_robots):
         for _ in range(10_000):
             p = rng.uniform(0.0, sc.side, size=2)
+            if room is not None and not shapely.intersects_xy(room, p[0], p[1]):
+                continue
             if i == 0 or np.hypot(*(out[:i] - p).T).min() >= gap:
                 break
         else:
             raise ValueError(f"could not place {sc.n_robots} robots of radius {sc.robot_radius} m "
-                             f"apart in a {sc.side} m square: fewer or smaller robots")
+                             f"apart in the free space of a {sc.side} m square: fewer or smaller "
+                             f"robots")
         out[i] = p
     return out
 

@@ -59,6 +59,9 @@ def _unbatchable(scenario: Scenario) -> str | None:
                 f"world's RobotTeam")
     if scenario.range_limited:
         return "range-limited observations (sensing_radius, comm_radius) are built world by world"
+    if scenario.geodesic or scenario.static_risk:
+        return ("obstacles, a non-convex area or a static risk layer (obstacles, area, "
+                "risk_zones, risk_raster) run the geodesic kernel world by world")
     return None
 
 
