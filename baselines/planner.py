@@ -11,6 +11,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from baselines._local import LocalController
+from tocc_env.geodesic import descent_points, geodesic_partition
 from tocc_env.observation import ObservationLayout
 from tocc_env.partition import partition_batch
 from tocc_env.risk import RiskField
@@ -63,6 +64,13 @@ class PlannerController(LocalController):
     - ``seed``: of the restarts' random starts (reset at every episode: deterministic).
     - ``layout``: the env's observation layout.
 
+    ## Obstacles
+    Where obstacles or a non-convex area bend the paths, the model is geodesic too: its cells
+    are the geodesic partition of a coarse free space, its Lloyd map and its greedy tracking
+    follow the descent points (:func:`~tocc_env.geodesic.descent_points`), moves slide along
+    walls, restarts start in free space, the assignment weighs free-space path lengths, and a
+    robot flies to its target corner by corner along the shortest free path.
+
     ## Observations used
     Own position, top speed, centroid offset, elapsed time and dispatched flag of every robot,
     plus the scenario's density field and its future (privileged).
@@ -91,10 +99,6 @@ class PlannerController(LocalController):
             raise ValueError("the planner plans for the whole team and does not re-plan around "
                              "failed robots yet: run it on a scenario without failures or "
                              "failure_rate")
-        if scenario.geodesic:
-            raise ValueError("the planner's model flies the team in straight lines over the "
-                             "Euclidean partition and does not plan around obstacles yet: run it "
-                             "on a scenario without obstacles or a non-convex area")
         super().__init__(scenario, name="planner", saturate=True, layout=layout)
         self.replan_period = float(replan_period)
         self.restarts = restarts
@@ -105,14 +109,20 @@ class PlannerController(LocalController):
         self.radius = float(radius)
         self.lloyd_iterations = lloyd_iterations
         self.seed = seed
-        self._field = RiskField(scenario.side, model_resolution, scenario.base_risk,
-                                scenario.objects)
+        self._walls = (scenario.replace(resolution=model_resolution).free_space
+                       if scenario.geodesic else None)
+        self._field = (scenario.replace(resolution=model_resolution).risk if scenario.geodesic
+                       else RiskField(scenario.side, model_resolution, scenario.base_risk,
+                                      scenario.objects))
         self._speeds = scenario.speeds_array
         self.reset()
 
     def reset(self) -> None:
         self._rng = np.random.default_rng(self.seed)
         self._targets = np.full((self.scenario.n_robots, 2), np.nan)
+        # Corners still to pass on the way to each target (obstacles only; the next is in
+        # _targets, the target itself is the last).
+        self._corners: list[list[np.ndarray]] = [[] for _ in range(self.scenario.n_robots)]
         self._next_plan = -math.inf
 
     def control(self, local: dict[str, np.ndarray]) -> np.ndarray:
@@ -123,6 +133,11 @@ class PlannerController(LocalController):
                 self._plan(p, t, local["dispatched"] > 0.5)
             self._next_plan = t + self.replan_period
         to_target = self._targets - p
+        far = np.hypot(to_target[:, 0], to_target[:, 1])
+        for i in np.flatnonzero(far <= self.radius):
+            if self._corners[i]:   # a corner on the way: on to the next one
+                self._targets[i] = self._corners[i].pop(0)
+                to_target[i] = self._targets[i] - p[i]
         far = np.hypot(to_target[:, 0], to_target[:, 1])
         self._targets[far <= self.radius] = np.nan   # reached: track the centroid from now on
         goal = np.where(np.isnan(self._targets), local["centroid_offset"], to_target)
@@ -141,9 +156,22 @@ class PlannerController(LocalController):
         keep = min(scores[0], scores[1])
         best = int(np.argmin(scores))
         if best >= 2 and scores[best] < keep * (1.0 - self.margin):
-            self._targets = plans[best].copy()
+            self._fly(p, plans[best])
         elif scores[1] > scores[0]:
             self._targets[:] = np.nan
+            self._corners = [[] for _ in self._corners]
+
+    def _fly(self, p: np.ndarray, targets: np.ndarray) -> None:
+        """Adopt ``targets``: straight there, or with obstacles along each shortest free path
+        (the scenario's, at full resolution), corner by corner."""
+        self._targets = targets.copy()
+        if self._walls is None:
+            return
+        free = self.scenario.free_space
+        for i, goal in enumerate(targets):
+            route = _corners(free, p[i], goal)
+            self._targets[i] = route.pop(0) if route else np.nan
+            self._corners[i] = route
 
     def _restart_optima(self, p: np.ndarray, t: float) -> list[np.ndarray]:
         if self.restarts == 0:
@@ -151,13 +179,15 @@ class PlannerController(LocalController):
         n, side = len(p), self.scenario.side
         grid = self._field.grid(t)
         starts = self._rng.uniform(0.0, side, (self.restarts, n, 2))
+        if self._walls is not None:
+            starts = self._free_starts(starts)
         optima = self._lloyd(starts, grid)
         # Who goes where: the assignment of robots to the optimum's sites by least squared
         # travel time, then Lloyd again, since a site's cell depends on its robot's speed.
         out = []
         w = 1.0 / (self._speeds * self._speeds)
         for sites in optima:
-            d2 = ((p[:, None, :] - sites[None, :, :]) ** 2).sum(-1) * w[:, None]
+            d2 = self._squared_paths(p, sites) * w[:, None]
             rows, cols = linear_sum_assignment(d2)
             assigned = np.empty_like(sites)
             assigned[rows] = sites[cols]
@@ -165,15 +195,52 @@ class PlannerController(LocalController):
         refined = self._lloyd(np.stack(out), grid, self.lloyd_iterations // 2)
         return list(optima) + list(refined)
 
+    def _free_starts(self, starts: np.ndarray) -> np.ndarray:
+        """``starts`` with every point outside free space drawn again until it is free."""
+        free = self.scenario.free_space
+        flat = starts.reshape(-1, 2)
+        bad = ~free.contains(flat)
+        while bad.any():
+            flat[bad] = self._rng.uniform(0.0, self.scenario.side, (int(bad.sum()), 2))
+            bad = ~free.contains(flat)
+        return starts
+
+    def _squared_paths(self, p: np.ndarray, sites: np.ndarray) -> np.ndarray:
+        """(N, N) squared path lengths from each robot to each site (free-space ones with
+        obstacles)."""
+        if self._walls is None:
+            return ((p[:, None, :] - sites[None, :, :]) ** 2).sum(-1)
+        free = self.scenario.free_space
+        return np.array([[free.distance(a, b) ** 2 for b in sites] for a in p])
+
+    def _cells(self, x: np.ndarray, dens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B,) H_t and (B, N, 2) centroids of B teams on the model grid; with obstacles the
+        geodesic H_t and the descent points, which the Lloyd map and greedy tracking follow."""
+        speeds = np.broadcast_to(self._speeds, x.shape[:2]).copy()
+        if self._walls is None:
+            st = partition_batch(x, speeds, dens, self.scenario.side)
+            return st.time_cost, st.centroid
+        cost, points = np.empty(len(x)), np.empty_like(x)
+        for b in range(len(x)):
+            st = geodesic_partition(x[b], self._speeds, dens[b], self._walls)
+            cost[b] = st.time_cost
+            points[b] = descent_points(st, x[b], self._speeds)
+        return cost, points
+
+    def _moved(self, x: np.ndarray, new: np.ndarray) -> np.ndarray:
+        """Where the moves x → new end: there, or stopped and slid along the walls."""
+        if self._walls is None:
+            return new
+        return self._walls.slide(x.reshape(-1, 2), new.reshape(-1, 2)).reshape(x.shape)
+
     def _lloyd(self, starts: np.ndarray, grid: np.ndarray, iterations: int | None = None
                ) -> np.ndarray:
         b = len(starts)
         dens = np.broadcast_to(grid, (b, *grid.shape))
         dens = np.ascontiguousarray(dens)
-        speeds = np.broadcast_to(self._speeds, (b, len(self._speeds))).copy()
         x = starts.copy()
         for _ in range(iterations or self.lloyd_iterations):
-            x = partition_batch(x, speeds, dens, self.scenario.side).centroid
+            x = self._moved(x, self._cells(x, dens)[1])
         return x
 
     def _simulate(self, p: np.ndarray, plans: np.ndarray, t: float) -> np.ndarray:
@@ -185,23 +252,55 @@ class PlannerController(LocalController):
         steps = max(1, round(left / self.model_dt))
         dt = self.model_dt
         x = np.broadcast_to(p, (b, n, 2)).copy()
-        targets = plans.copy()
-        speeds = np.broadcast_to(self._speeds, (b, n)).copy()
+        targets, corners = self._routes(p, plans)
         step_len = (self._speeds * dt)[None, :]
         dens = np.empty((b, self._field.resolution, self._field.resolution))
         total = np.zeros(b)
         for k in range(steps):
             dens[:] = self._field.grid(t + k * dt)
-            st = partition_batch(x, speeds, dens, self.scenario.side)
-            total += st.time_cost
+            cost, centroid = self._cells(x, dens)
+            total += cost
             flying = ~np.isnan(targets[..., 0])
-            goal = np.where(flying[..., None], targets, st.centroid) - x
+            goal = np.where(flying[..., None], targets, centroid) - x
             dist = np.hypot(goal[..., 0], goal[..., 1])
             move = np.minimum(dist, step_len)
             with np.errstate(invalid="ignore", divide="ignore"):
-                x += np.where(dist[..., None] > 0, goal * (move / dist)[..., None], 0.0)
-            targets[flying & (dist <= step_len)] = np.nan
+                x = self._moved(x, x + np.where(dist[..., None] > 0,
+                                                goal * (move / dist)[..., None], 0.0))
+            arrived = flying & (dist <= step_len)
+            targets[arrived] = np.nan
+            if corners:   # with obstacles: a corner passed, on to the next one
+                for j, i in zip(*np.nonzero(arrived)):
+                    if corners[j][i]:
+                        targets[j, i] = corners[j][i].pop(0)
         return total / steps
+
+    def _routes(self, p: np.ndarray, plans: np.ndarray
+                ) -> tuple[np.ndarray, list[list[list[np.ndarray]]]]:
+        """Each plan's first waypoints (B, N, 2) and the corners after them: the targets and
+        none, or with obstacles the corners of the shortest free paths on the model's walls."""
+        targets = plans.copy()
+        if self._walls is None:
+            return targets, []
+        corners: list[list[list[np.ndarray]]] = []
+        for j, plan in enumerate(plans):
+            corners.append([])
+            for i, goal in enumerate(plan):
+                route = _corners(self._walls, p[i], goal)
+                targets[j, i] = route.pop(0) if route else np.nan
+                corners[j].append(route)
+        return targets, corners
+
+
+def _corners(free, start: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
+    """The corners of the shortest free path start → goal after the start, the goal last;
+    none for no goal (NaN) or one in another piece of free space (the robot stays put)."""
+    if np.isnan(goal[0]):
+        return []
+    try:
+        return list(free.shortest_path(start, goal)[1:])
+    except ValueError:
+        return []
 
 
 @contextmanager

@@ -176,6 +176,22 @@ def test_range_limits_with_obstacles_are_refused_by_name():
         paper(obstacles=WALL, sensing_radius=20.0)
 
 
-def test_the_planner_refuses_obstacles_by_name():
-    with pytest.raises(ValueError, match="obstacles"):
-        make_policy("planner", get("warehouse"))
+def test_the_planner_flies_round_obstacles_within_top_speed():
+    sc = get("warehouse", horizon=8.0)
+    env = tocc_env.parallel_env(sc)
+    ep = run_episode(env, make_policy("planner", sc, replan_period=2.0, restarts=4), seed=1001)
+    speed = np.hypot(ep.velocity[..., 0], ep.velocity[..., 1]) / sc.speeds_array
+    assert speed.max() <= 1.0 + 1e-9
+    assert sc.free_space.contains(ep.positions).all()
+    still = run_episode(tocc_env.parallel_env(sc), make_policy("still", sc), seed=1001)
+    assert ep.mean_time_cost < still.mean_time_cost
+
+
+def test_torchrl_env_runs_a_map():
+    pytest.importorskip("torchrl")
+    from torchrl.envs.utils import check_env_specs
+
+    from tocc_env.torchrl import CoverageTorchEnv
+    env = CoverageTorchEnv("warehouse", num_envs=2)
+    check_env_specs(env)
+    assert env.rollout(5)["next", "agents", "reward"].shape[:2] == (2, 5)
