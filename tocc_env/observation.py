@@ -99,6 +99,13 @@ class ObservationLayout:
     [0, 1] (R is the diagonal of Q where only the communication range is limited); the risk
     patch is masked to L_i and scaled by the largest ψ the robot senses. The speed
     ratio v_i / max_j v_j is the team's roster, known in advance. Nothing else enters.
+
+    With obstacles or a non-convex area (:mod:`tocc_env.geodesic`) the cells are geodesic, and
+    ``centroid_offset`` and ``centroid_velocity`` hold the *descent point* D_i = p_i −
+    v_i² ∂H_t/∂p_i / (2 M_i) in C_i's place (C_i itself where the whole cell is in sight of
+    p_i): eq. (10) then reads ∂H_t/∂p_i = (2/v_i²) M_i (p_i − D_i), so a controller that moves
+    toward it descends H_t round the obstacles. ψ is zero outside free space, so the risk patch
+    shows obstacles as zeros; the infos' ``centroid`` stays the cell's mass centroid.
     """
 
     n_neighbors: int = 4

@@ -123,6 +123,14 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     2·``robot_radius`` now) and ``min_separation`` (the least clearance ‖p_i − p_j‖ − 2r, m,
     capped at the side) with ``robot_radius`` > 0; ``failed`` with failures.
 
+    ## Obstacles, non-convex areas and maps
+    With the scenario fields ``obstacles`` or ``area`` (the maps ``"warehouse"``, ``"campus"``,
+    ``"harbour"``, ``Scenario.from_geojson``, ``Scenario.from_image``), t_i(q) is the free-space
+    shortest-path length over v_i (:mod:`tocc_env.geodesic`): cells, H_t, the rewards and the
+    infos use it, ψ is zero outside free space, starts are drawn in free space, and a robot
+    pushed into a wall slides along it. The observations' centroid is then the descent point
+    (see ``ObservationLayout``).
+
     ## Limited sensing and communication
     With ``sensing_radius`` or ``comm_radius`` set, each robot's observation holds only what it
     senses and hears: its range-limited cell (:mod:`tocc_env.sensing`), the robots within

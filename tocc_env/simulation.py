@@ -121,6 +121,7 @@ class CoverageSim:
         self._incident_rng: np.random.Generator | None = None
         self.team: RobotTeam | None = None
         self.limited: LimitedCells | None = None
+        self._descent: np.ndarray | None = None   # the descent points, with obstacles
 
     # ---- state transitions ---------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, positions: np.ndarray | None = None) -> np.ndarray:
@@ -251,6 +252,8 @@ class CoverageSim:
             self.stats = partition(self.positions, self._speeds, self.density, sc.side,
                                    active=active, marginal=marginal)
         st = self.stats
+        self._descent = (None if st.gradient is None
+                         else descent_points(st, self.positions, self._speeds))
         self.time_cost, self.rms_response_time = _team_summary(st.cost, st.mass)
         _fill(obs, self.positions, self._speeds, sc.side, self.time / sc.horizon,
               self.observed_centroids, self._prev_centroids, sc.step_period, st.mass, st.cost,
@@ -263,10 +266,7 @@ class CoverageSim:
         ∂H_t/∂p_i points away from, the centroid where its cell is in sight), else the cells'."""
         if self.limited is not None:
             return self.limited.centroid
-        st = self.stats
-        if st.gradient is not None:
-            return descent_points(st, self.positions, self._speeds)
-        return st.centroid
+        return self.stats.centroid if self.stats.gradient is None else self._descent
 
     def _limited_observations(self, obs: np.ndarray) -> np.ndarray:
         """The observations of range-limited robots (see :mod:`tocc_env.sensing`): every entry
