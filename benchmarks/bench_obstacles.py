@@ -63,21 +63,21 @@ def main() -> None:
     kernel_ratio = kern["geodesic kernel"][1] / kern["convex kernel"][1]
     lines = [
         "# Obstacles: speed", "",
-        f"`python benchmarks/bench_obstacles.py` on {platform.machine()}, "
-        f"{args.repeats} interleaved runs of ~{args.seconds} s per side; best (median) per call, "
-        "ratios of the bests. Shared 2-core machine: read the ratios.", "",
+        (f"`python benchmarks/bench_obstacles.py` on {platform.machine()}, "
+         f"{args.repeats} interleaved runs of ~{args.seconds} s per side; best (median) per "
+         "call, ratios of the bests. Shared 2-core machine: read the ratios."), "",
         "| what | obstacles | without | ratio | target |", "|---|---:|---:|---:|---:|",
-        f"| ParallelEnv step, 4 robots, 100², warehouse ({small['vertices']} corners, "
-        f"{small['edges']} edges) vs paper | {1e3 * env['warehouse step'][1]:.3f} "
-        f"({1e3 * env['warehouse step'][0]:.3f}) ms | {1e3 * env['paper step'][1]:.3f} "
-        f"({1e3 * env['paper step'][0]:.3f}) ms | {step_ratio:.1f}× | ≤ 3× |",
-        f"| kernel, {big['robots']} robots, 400², warehouse vs none | "
-        f"{1e3 * kern['geodesic kernel'][1]:.2f} ({1e3 * kern['geodesic kernel'][0]:.2f}) ms | "
-        f"{1e3 * kern['convex kernel'][1]:.2f} ({1e3 * kern['convex kernel'][0]:.2f}) ms | "
-        f"{kernel_ratio:.1f}× | ≤ 10× |", "",
-        f"Static corner-to-cell tables: {small['table MB']:.1f} MB built in "
-        f"{small['table s']:.2f} s at 100², {big['table MB']:.1f} MB in {big['table s']:.2f} s "
-        "at 400² (once per world; the first build includes compiling).", ""]
+        (f"| ParallelEnv step, 4 robots, 100², warehouse ({small['vertices']} corners, "
+         f"{small['edges']} edges) vs paper | {1e3 * env['warehouse step'][1]:.3f} "
+         f"({1e3 * env['warehouse step'][0]:.3f}) ms | {1e3 * env['paper step'][1]:.3f} "
+         f"({1e3 * env['paper step'][0]:.3f}) ms | {step_ratio:.1f}× | ≤ 3× |"),
+        (f"| kernel, {big['robots']} robots, 400², warehouse vs none | "
+         f"{1e3 * kern['geodesic kernel'][1]:.2f} ({1e3 * kern['geodesic kernel'][0]:.2f}) ms | "
+         f"{1e3 * kern['convex kernel'][1]:.2f} ({1e3 * kern['convex kernel'][0]:.2f}) ms | "
+         f"{kernel_ratio:.1f}× | ≤ 10× |"), "",
+        (f"Static corner-to-cell tables: {small['table MB']:.1f} MB built in "
+         f"{small['table s']:.2f} s at 100², {big['table MB']:.1f} MB in {big['table s']:.2f} s "
+         "at 400² (once per world; the first build includes compiling)."), ""]
     text = "\n".join(lines)
     print(text)
     out = Path(args.out)

@@ -161,7 +161,6 @@ def _core(positions, speeds, density, h, centres, free, edges, verts, table, tmi
         y_lo, y_hi = tr * T, min((tr + 1) * T, n)
         for tc in range(nt):
             x_lo, x_hi = tc * T, min((tc + 1) * T, n)
-            nx = x_hi - x_lo
             m = 0
             cells = 0
             for iy in range(y_lo, y_hi):

@@ -75,7 +75,7 @@ import os
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path as FilePath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -83,6 +83,9 @@ from tocc_env._validation import check_keys, finite_float, positive_float
 from tocc_env.geometry import square
 from tocc_env.paths import LinearPath
 from tocc_env.risk import RiskObject
+
+if TYPE_CHECKING:   # scenario.py imports this module: the class is imported where used
+    from tocc_env.scenario import Scenario
 
 __all__ = ["MAPS", "ROLES", "free_fraction", "from_geojson", "from_image", "load", "map_path",
            "occupied_polygons", "to_geojson", "vertex_count"]
@@ -100,7 +103,7 @@ DEFAULT_SPEEDS = (8.0, 10.0, 12.0, 9.0)
 
 
 # ---- GeoJSON ------------------------------------------------------------------------------------
-def from_geojson(source: str | os.PathLike | Mapping[str, Any], **changes: Any):
+def from_geojson(source: str | os.PathLike | Mapping[str, Any], **changes: Any) -> Scenario:
     """The :class:`~tocc_env.scenario.Scenario` of a GeoJSON map (see the module docstring).
 
     Args:
@@ -114,7 +117,7 @@ def from_geojson(source: str | os.PathLike | Mapping[str, Any], **changes: Any):
             message starts with the file and, for a feature, its index (``features[3]``).
         TypeError: a member of the wrong JSON type (``features`` not a list, …).
     """
-    from tocc_env.scenario import Scenario, field_names
+    from tocc_env.scenario import field_names
 
     data, where = _read_json(source)
     if not isinstance(data, Mapping) or data.get("type") != "FeatureCollection":
@@ -162,14 +165,7 @@ def from_geojson(source: str | os.PathLike | Mapping[str, Any], **changes: Any):
         body["area"] = area
     body.update(obstacles=tuple(given + holes + obstacles), objects=tuple(objects),
                 risk_zones=tuple(zones))
-    check_keys(changes, field_names(), "scenario")
-    body.update(changes)
-    body.setdefault("speeds", DEFAULT_SPEEDS)
-    body.setdefault("name", _stem(source))
-    try:
-        return Scenario(**_as_tuples(body))
-    except (TypeError, ValueError) as exc:
-        raise type(exc)(f"{where}: {exc}") from None
+    return _build(body, changes, _stem(source), where)
 
 
 def to_geojson(scenario, path: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -306,6 +302,20 @@ def _solid_polygons(kind: str, coords: Any, name: str, what: str) -> list:
     return out
 
 
+def _build(body: dict[str, Any], changes: dict[str, Any], name: str, where: Any) -> Scenario:
+    """The scenario of a map's fields with ``changes`` over them (the paper's speeds and the
+    file's name where neither gives them); an error names ``where`` it came from."""
+    from tocc_env.scenario import Scenario, field_names  # here: scenario.py imports this module
+    check_keys(changes, field_names(), "scenario")
+    body.update(changes)
+    body.setdefault("speeds", DEFAULT_SPEEDS)
+    body.setdefault("name", name)
+    try:
+        return Scenario(**_as_tuples(body))
+    except (TypeError, ValueError) as exc:
+        raise type(exc)(f"{where}: {exc}") from None
+
+
 def _as_tuples(body: dict[str, Any]) -> dict[str, Any]:
     """The dict form's lists as the tuples a scenario holds (so that it compares equal)."""
     out = dict(body)
@@ -327,7 +337,7 @@ def _as_tuples(body: dict[str, Any]) -> dict[str, Any]:
 # ---- images -------------------------------------------------------------------------------------
 def from_image(path: str | os.PathLike, side: float = 100.0, risk: str | os.PathLike | None = None,
                threshold: float = 0.5, *, risk_scale: float = 1.0, simplify: float = 1.0,
-               **changes: Any):
+               **changes: Any) -> Scenario:
     """The :class:`~tocc_env.scenario.Scenario` of an occupancy image (see the module docstring).
 
     Args:
@@ -339,8 +349,6 @@ def from_image(path: str | os.PathLike, side: float = 100.0, risk: str | os.Path
         simplify: the polygons' simplification tolerance, pixels (0: the exact pixel outline).
         changes: other scenario fields (speeds default to the paper's, name to the file's stem).
     """
-    from tocc_env.scenario import Scenario, field_names
-
     side = positive_float(side, "side")
     threshold = finite_float(threshold, "threshold", minimum=0.0)
     if threshold > 1.0:
@@ -357,14 +365,7 @@ def from_image(path: str | os.PathLike, side: float = 100.0, risk: str | os.Path
                             "obstacles": occupied_polygons(occupied, px, simplify * px)}
     if risk is not None:
         body["risk_raster"] = _risk_raster(risk, (h, w), risk_scale)
-    check_keys(changes, field_names(), "scenario")
-    body.update(changes)
-    body.setdefault("speeds", DEFAULT_SPEEDS)
-    body.setdefault("name", _stem(path))
-    try:
-        return Scenario(**_as_tuples(body))
-    except (TypeError, ValueError) as exc:
-        raise type(exc)(f"{path}: {exc}") from None
+    return _build(body, changes, _stem(path), path)
 
 
 def _grey(path, modes: tuple[str, ...], what: str) -> np.ndarray:
