@@ -299,8 +299,9 @@ def _core(positions, speeds, density, h, centres, free, edges, verts, table, tmi
                         sums[6, i] += psi
                         sums[7, i] += psi * x
                         sums[8, i] += psi * y
-                    else:
+                    elif legs[i, v] > 0.0:
                         # Round corner v: ‖p_i − w_i‖ is the first leg; d / leg scales p_i − v.
+                        # (A robot standing on the corner has no direction there: no term.)
                         f = psi * bestd[c] / legs[i, v]
                         sums[9, i] += f * (positions[i, 0] - verts[v, 0])
                         sums[10, i] += f * (positions[i, 1] - verts[v, 1])
