@@ -46,7 +46,8 @@ def observation_options(policy: Policy) -> dict[str, int]:
     layout = getattr(policy, "layout", None)
     if layout is None:
         return {}
-    return {"n_neighbors": layout.n_neighbors, "risk_patch": layout.patch}
+    options = {"n_neighbors": layout.n_neighbors, "risk_patch": layout.patch}
+    return {**options, "risk_map": layout.risk_map} if layout.risk_map else options
 
 
 def cell_policy(cell: Cell) -> Policy:
@@ -138,7 +139,7 @@ def _warm_up() -> None:
     env.step(StillPolicy(env.scenario)(obs))
 
 
-def _init_worker() -> None:
+def init_worker() -> None:
     # Workers already split the cores between them: one thread each for numba and for torch (which
     # reads OMP_NUM_THREADS when an agent first imports it).
     os.environ["OMP_NUM_THREADS"] = "1"
@@ -165,7 +166,7 @@ def execute(job: Callable[[_T], _R], items: Sequence[_T], workers: int
 
     # spawn, not fork: numba's and torch's thread pools are not fork-safe.
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker) as pool:
         todo = iter(items)
         running: dict[Future, _T] = {}
         # Keep only a few items queued so the written results follow the order of the items.

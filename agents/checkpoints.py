@@ -10,6 +10,8 @@ Formats, told apart by what is on disk:
 
 - an SB3 ``.zip`` written by ``tocc train`` with its ``.json`` card beside it
   (:func:`agents.policies.load_policy`; the ``rl`` extra);
+- a message-passing agent's ``.pt`` written by ``tocc imitate`` with its ``.json`` card beside
+  it (:func:`agents.gnn_policy.load_gnn`; the ``rl`` extra);
 - a BenchMARL experiment folder (``config.pkl`` and ``checkpoints/checkpoint_<frames>.pt``: its
   latest checkpoint), or one ``.pt`` file in its ``checkpoints/``
   (:func:`agents.benchmarl.policy.load_benchmarl`; the ``benchmarl`` extra);
@@ -26,6 +28,7 @@ from tocc_env.policy import Policy
 from tocc_env.scenario import Scenario
 
 FORMATS = ("an SB3 .zip written by 'tocc train' (with its .json card beside it)",
+           "a GNN agent's .pt written by 'tocc imitate' (with its .json card beside it)",
            ("a BenchMARL experiment folder (config.pkl, checkpoints/checkpoint_*.pt) or a .pt "
             "file in its checkpoints/"),
            "an RLlib checkpoint folder (rllib_checkpoint.json at its top)")
@@ -48,8 +51,13 @@ def checkpoint_files(path: str | Path) -> list[Path]:
         raise FileNotFoundError(f"checkpoint {p} does not exist")
     if p.is_dir():
         return sorted(f for f in p.rglob("*") if f.is_file())
-    companions = [p.with_suffix(".json")] if p.suffix == ".zip" else [
-        p.parent.parent / "config.pkl"] if p.suffix == ".pt" else []
+    card = p.with_suffix(".json")
+    if p.suffix == ".zip" or (p.suffix == ".pt" and card.is_file()):   # tocc train / imitate
+        companions = [card]
+    elif p.suffix == ".pt":                                            # BenchMARL
+        companions = [p.parent.parent / "config.pkl"]
+    else:
+        companions = []
     return [f for f in companions if f.is_file()] + [p]
 
 
@@ -80,7 +88,8 @@ def load_checkpoint(path: str | Path, scenario: Scenario, *, trust: bool = False
         raise PermissionError(f"refusing to load checkpoint {p}: loading it can run code stored "
                               f"in it; pass trust=True (tocc benchmark --trust-checkpoints) if "
                               f"you trust this file")
-    if p.is_file() and p.suffix == ".zip":
+    if p.is_file() and (p.suffix == ".zip" or (p.suffix == ".pt"
+                                               and p.with_suffix(".json").is_file())):
         from agents.policies import load_policy
         return load_policy(p, scenario, trust_path=True)
     from agents.benchmarl.policy import is_benchmarl_checkpoint, load_benchmarl

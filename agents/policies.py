@@ -1,7 +1,8 @@
 """Trained SB3 agents behind the policy protocol of :mod:`tocc_env.policy`.
 
 :func:`load_policy` loads a shipped model by name (``agents/models/<name>.zip`` with its card
-``<name>.json``); :func:`list_models` names them. A model saved by ``tocc train`` elsewhere loads
+``<name>.json``, or a message-passing agent's ``<name>.pt`` with its card, see
+:mod:`agents.gnn_policy`); :func:`list_models` names them. A model saved by ``tocc train`` elsewhere loads
 from an explicit path only with ``trust_path=True``: an SB3 ``.zip`` carries pickled Python objects,
 and unpickling a file runs whatever code its author put in it. Needs the ``rl`` extra
 (stable-baselines3, torch): importing this module without it raises ``ImportError``.
@@ -71,8 +72,10 @@ class SB3Policy(TrainedPolicy):
 
 
 def list_models() -> list[str]:
-    """Names of the shipped models (those with both ``<name>.zip`` and ``<name>.json``)."""
-    return sorted(p.stem for p in MODELS_DIR.glob("*.zip") if p.with_suffix(".json").is_file())
+    """Names of the shipped models (those with both ``<name>.zip`` or ``<name>.pt`` and
+    ``<name>.json``)."""
+    return sorted(p.stem for p in (*MODELS_DIR.glob("*.zip"), *MODELS_DIR.glob("*.pt"))
+                  if p.with_suffix(".json").is_file())
 
 
 def normalization_card(vec_normalize: Any) -> dict[str, Any] | None:
@@ -101,7 +104,7 @@ def read_card(path: str | Path) -> dict[str, Any]:
 
 
 def load_policy(name_or_path: str | Path, scenario: str | Scenario = "paper", *,
-                trust_path: bool = False) -> SB3Policy:
+                trust_path: bool = False) -> TrainedPolicy:
     """A trained agent as a policy for ``scenario`` (a preset name or a :class:`Scenario`).
 
     ``name_or_path`` is a shipped model's name (see :func:`list_models`), or — only with
@@ -116,6 +119,9 @@ def load_policy(name_or_path: str | Path, scenario: str | Scenario = "paper", *,
         raise TypeError("load_policy needs one concrete scenario, not a randomized family: a "
                         "policy is built for the world it runs in")
     path = _model_path(name_or_path, trust_path)
+    if path.suffix == ".pt":
+        from agents.gnn_policy import load_gnn
+        return load_gnn(path, sc)
     card = read_card(path)
     algo = _algorithm(card.get("algo", "ppo"))
     layout = ObservationLayout(n_neighbors=int(card.get("n_neighbors", 4)),
@@ -140,8 +146,10 @@ def load_policy(name_or_path: str | Path, scenario: str | Scenario = "paper", *,
 def _model_path(name_or_path: str | Path, trust_path: bool) -> Path:
     name = str(name_or_path)
     if isinstance(name_or_path, str) and name in list_models():
-        return MODELS_DIR / f"{name}.zip"
-    looks_like_path = isinstance(name_or_path, Path) or "/" in name or name.endswith(".zip")
+        shipped = MODELS_DIR / f"{name}.pt"
+        return shipped if shipped.is_file() else MODELS_DIR / f"{name}.zip"
+    looks_like_path = (isinstance(name_or_path, Path) or "/" in name
+                       or name.endswith((".zip", ".pt")))
     if not looks_like_path:
         raise FileNotFoundError(f"no shipped model named {name!r}; available: {list_models()} "
                                 f"(a file elsewhere needs its path and trust_path=True)")
@@ -150,7 +158,7 @@ def _model_path(name_or_path: str | Path, trust_path: bool) -> Path:
                               f"and loading it runs code from it; pass trust_path=True if you "
                               f"trust this file")
     path = Path(name_or_path)
-    path = path if path.suffix == ".zip" else path.with_suffix(".zip")
+    path = path if path.suffix in (".zip", ".pt") else path.with_suffix(".zip")
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
     return path

@@ -88,7 +88,16 @@ class ObservationLayout:
     ``heading``            2     unicycles only (``heading=True``): (cos θ_i, sin θ_i)
     ``risk_patch``         P²    optional: ψ on a P×P egocentric window of grid cells around
                                  p_i, zero outside the own cell and outside Q, / max ψ
+    ``risk_map``           M²    optional: the mean of ψ over each block of an M×M egocentric
+                                 window of side 2·side centred on p_i (so all of Q is always in
+                                 it, whoever's cell it is), zero outside Q, / max ψ; row-major,
+                                 rows along y
     =====================  ====  =============================================================
+
+    The risk map is what a robot needs to judge a *better basin* beyond its own cell (issue 11):
+    where the risk mass lies across the whole area, coarsely. The block means are exact
+    integrals of the piecewise-constant grid ψ (a bilinear read of its summed-area table), so
+    they vary continuously as the robot moves. Range-limited robots have no risk map yet.
 
     Range-limited robots (a scenario with ``sensing_radius`` R or ``comm_radius`` r, see
     :mod:`tocc_env.sensing`) observe only what they sense and hear: the *own cell* above is then
@@ -111,15 +120,17 @@ class ObservationLayout:
     n_neighbors: int = 4
     patch: int = 0
     heading: bool = False
+    risk_map: int = 0
     slices: dict[str, slice] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         positive_int(self.n_neighbors, "n_neighbors", minimum=0)
         positive_int(self.patch, "risk_patch", minimum=0)
+        positive_int(self.risk_map, "risk_map", minimum=0)
         sizes = [("speed", 1), ("position", 2), ("centroid_offset", 2), ("centroid_velocity", 2),
                  ("mass_share", 1), ("cost_share", 1), ("neighbors", 4 * self.n_neighbors),
                  ("elapsed", 1), ("dispatched", 1), ("heading", 2 if self.heading else 0),
-                 ("risk_patch", self.patch * self.patch)]
+                 ("risk_patch", self.patch * self.patch), ("risk_map", self.risk_map ** 2)]
         slices, start = {}, 0
         for name, size in sizes:
             slices[name] = slice(start, start + size)
@@ -128,7 +139,7 @@ class ObservationLayout:
 
     @property
     def size(self) -> int:
-        return self.slices["risk_patch"].stop
+        return self.slices["risk_map"].stop
 
     def build(self, *, positions: np.ndarray, speeds: np.ndarray, side: float, horizon: float,
               time: float, centroids: np.ndarray, prev_centroids: np.ndarray, period: float,
@@ -150,12 +161,17 @@ class ObservationLayout:
               mass, cost, adjacency, dispatched, self.n_neighbors)
         own = top = None
         if limited is not None:
+            if self.risk_map:
+                raise ValueError("risk_map is not available to range-limited robots yet: use "
+                                 "risk_map=0 with sensing_radius or comm_radius")
             own = self._limit(obs, limited, positions, speeds, side, density)
             if self.patch:
                 top = self._sensed_peaks(positions, side, density, limited[1])
         if self.patch:
             obs[:, self.slices["risk_patch"]] = self.patches(positions, side, density, labels,
                                                              own=own, top=top)
+        if self.risk_map:
+            obs[:, self.slices["risk_map"]] = self.maps(positions, side, density)
         if self.heading:
             if headings is None:
                 raise ValueError("a layout with heading=True needs headings= (N,), rad")
@@ -216,6 +232,9 @@ class ObservationLayout:
         With the risk patch, ``patches`` (B, N, P²) are the teams' :meth:`patches`, cut out
         where each team's ψ and labels were at hand.
         """
+        if self.risk_map:
+            raise ValueError("build_batch() has no risk_map yet: use build() per team (the "
+                             "ParallelEnv), or risk_map=0")
         if self.patch and patches is None:
             raise ValueError("build_batch() with risk_patch > 0 needs patches= (B, N, P²), from "
                              "ObservationLayout.patches() on each team's density and labels")
@@ -258,6 +277,38 @@ class ObservationLayout:
                else top[:, None, None])
         values = np.divide(window(density), top, out=np.zeros(lead + (n, p, p)), where=top > 0)
         return np.where(inside & own, values, 0.0).reshape(lead + (n, p * p)).astype(np.float32)
+
+    def maps(self, positions: np.ndarray, side: float, density: np.ndarray) -> np.ndarray:
+        """The ``risk_map`` entries: (…, N, M²) float32 from positions (…, N, 2) and ψ (…, n, n);
+        a leading world axis is allowed on both."""
+        res = density.shape[-1]
+        m = self.risk_map
+        lead, n = positions.shape[:-2], positions.shape[-2]
+        # Summed-area table S[iy, ix] = ∫ ψ over [0, ix·h] × [0, iy·h], in grid-cell units.
+        table = np.zeros(lead + (res + 1, res + 1))
+        table[..., 1:, 1:] = density.cumsum(-1).cumsum(-2)
+        # Block edges of the window, in grid units, clipped to Q (ψ is zero outside it).
+        edges = (np.arange(m + 1) / m * 2.0 - 1.0) * res
+        u = (positions / side * res)[..., None] + edges                  # (…, N, 2, M+1)
+        u = u.clip(0.0, res)
+        k = np.minimum(u.astype(int), res - 1)
+        f = u - k
+        ix, fx = k[..., 0, None, :], f[..., 0, None, :]                  # columns (…, N, 1, M+1)
+        iy, fy = k[..., 1, :, None], f[..., 1, :, None]                  # rows (…, N, M+1, 1)
+        flat = table.reshape(lead + (1, (res + 1) ** 2))
+        def at(r: np.ndarray, c: np.ndarray) -> np.ndarray:
+            idx = np.broadcast_to(r * (res + 1) + c, lead + (n, m + 1, m + 1))
+            return np.take_along_axis(flat, idx.reshape(lead + (n, -1)), axis=-1
+                                      ).reshape(idx.shape)
+        # The integral of a piecewise-constant ψ is bilinear inside each cell: exact.
+        cum = ((1 - fy) * ((1 - fx) * at(iy, ix) + fx * at(iy, ix + 1))
+               + fy * ((1 - fx) * at(iy + 1, ix) + fx * at(iy + 1, ix + 1)))
+        blocks = cum[..., 1:, 1:] - cum[..., :-1, 1:] - cum[..., 1:, :-1] + cum[..., :-1, :-1]
+        blocks = np.maximum(blocks, 0.0)   # ψ ≥ 0: what is below is the differences' rounding
+        area = (2.0 * res / m) ** 2
+        top = density.max(axis=(-2, -1))[..., None, None, None]
+        values = np.divide(blocks / area, top, out=np.zeros(blocks.shape), where=top > 0)
+        return values.reshape(lead + (n, m * m)).astype(np.float32)
 
     def unpack(self, obs: np.ndarray, *, side: float, speeds: np.ndarray, horizon: float
                ) -> dict[str, np.ndarray]:

@@ -101,9 +101,10 @@ class CoverageSim:
     """
 
     def __init__(self, scenario: Scenario | RandomizedFamily, *, reward: str = "team",
-                 reward_scale: float = 1e4, n_neighbors: int = 4, risk_patch: int = 0):
+                 reward_scale: float = 1e4, n_neighbors: int = 4, risk_patch: int = 0,
+                 risk_map: int = 0):
         self.family, self.scenario, self.reward_scale, self.layout = configure(
-            scenario, reward, reward_scale, n_neighbors, risk_patch)
+            scenario, reward, reward_scale, n_neighbors, risk_patch, risk_map)
         self.reward = reward
         self.n = self.scenario.n_robots
         self.positions = np.zeros((self.n, 2))
@@ -234,6 +235,8 @@ class CoverageSim:
         if layout.patch:
             obs[:, layout.slices["risk_patch"]] = layout.patches(self.positions, sc.side,
                                                                  self.density, labels)
+        if layout.risk_map:
+            obs[:, layout.slices["risk_map"]] = layout.maps(self.positions, sc.side, self.density)
         if self.team is not None and self.team.unicycle:
             obs[:, layout.slices["heading"]] = layout.headings(self.team.headings)
         return obs
@@ -473,7 +476,7 @@ def _range(radius: float | None) -> float:
 
 
 def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: float,
-              n_neighbors: int, risk_patch: int
+              n_neighbors: int, risk_patch: int, risk_map: int = 0
               ) -> tuple[RandomizedFamily | None, Scenario, float, ObservationLayout]:
     """Check a sim's options: (the family or ``None``, the first world, the reward scale, the
     observation layout)."""
@@ -487,9 +490,12 @@ def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: 
     if reward == "marginal" and first.n_robots < 2:
         raise ValueError("reward='marginal' needs at least 2 robots (it is H_t without the "
                          "robot minus H_t)")
+    if risk_map and first.range_limited:
+        raise ValueError("risk_map is not available to range-limited robots yet (scenario "
+                         "fields sensing_radius / comm_radius): use risk_map=0")
     return (family, first, positive_float(reward_scale, "reward_scale"),
             ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch,
-                              heading=first.dynamics == "unicycle"))
+                              heading=first.dynamics == "unicycle", risk_map=risk_map))
 
 
 def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,

@@ -1,0 +1,127 @@
+"""A message-passing network over the Voronoi-neighbour graph: one model for any team size.
+
+:func:`neighbour_graph` recovers, from the team's observation block alone, who hears whom: each
+robot's observation lists its K nearest Voronoi neighbours by their offsets, and an offset added
+to the robot's own position lands on that neighbour's position. :class:`CoverageGNN` maps the
+block and that graph to actions. Every layer is applied node by node or edge by edge and the
+messages are pooled by mean and max, so relabelling the robots relabels the actions and nothing
+else, and no weight depends on the number of robots.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import torch
+from torch import nn
+
+from tocc_env.observation import ObservationLayout
+
+# Offsets and positions are float32 fractions of the side: a recovered neighbour lies within a
+# few ulps of a robot's position, two robots never that close (they would share every cell).
+_MATCH = 1e-5
+
+
+def neighbour_graph(obs: np.ndarray, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Directed edges (sources, targets), int64, of the team's observation block (N, D).
+
+    Robot j → robot i when i lists j among its Voronoi neighbours, or j lists i: a robot can
+    message every robot it knows of, so the graph is symmetric. Edges are sorted by (target,
+    source), so the same team gives the same graph whatever the order it came in.
+    """
+    s = layout.slices
+    n = len(obs)
+    if n < 2 or layout.n_neighbors == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    pos = obs[:, s["position"]].astype(np.float64)
+    nb = obs[:, s["neighbors"]].reshape(n, layout.n_neighbors, 4).astype(np.float64)
+    spots = pos[:, None, :] + nb[..., 0:2]                                # (N, K, 2)
+    gaps = np.linalg.norm(spots[:, :, None, :] - pos[None, None, :, :], axis=-1)   # (N, K, N)
+    who = gaps.argmin(axis=-1)
+    found = (nb[..., 3] > 0.5) & (np.take_along_axis(gaps, who[..., None], -1)[..., 0] < _MATCH)
+    hears = np.zeros((n, n), dtype=bool)
+    rows = np.broadcast_to(np.arange(n)[:, None], who.shape)
+    hears[rows[found], who[found]] = True
+    hears |= hears.T
+    np.fill_diagonal(hears, False)
+    targets, sources = np.nonzero(hears)
+    return sources.astype(np.int64), targets.astype(np.int64)
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in itertools.pairwise(sizes):
+        layers += [nn.Linear(a, b), nn.SiLU()]
+    return nn.Sequential(*layers[:-1])
+
+
+class CoverageGNN(nn.Module):
+    """Observation block (N, D) and neighbour graph → actions (N, 2).
+
+    A node encoder (an MLP of the standardized observation), ``rounds`` rounds of message
+    passing — the message j → i is an MLP of (h_i, h_j, the offset p_j − p_i / side, its length,
+    the speed ratio v_j / v_i); robot i pools its messages by mean and by max and adds an MLP of
+    (h_i, mean, max) to h_i — then an action head.
+
+    With ``greedy_radius`` r (a fraction of the side) the head is a *correction* of the greedy
+    action (C_i − p_i) / max(‖C_i − p_i‖, r), the local optimum's tracker, by up to ±2 per
+    component: the network only has to learn where the planner leaves a basin, not how to track
+    one. Without it (``None``) the head's tanh is the action.
+    """
+
+    def __init__(self, layout: ObservationLayout, *, hidden: int = 64, rounds: int = 2,
+                 greedy_radius: float | None = None):
+        super().__init__()
+        self.layout = layout
+        self.hidden, self.rounds, self.greedy_radius = hidden, rounds, greedy_radius
+        d = layout.size
+        self.register_buffer("mean", torch.zeros(d))
+        self.register_buffer("std", torch.ones(d))
+        self.encode = _mlp([d, hidden, hidden])
+        self.messages = nn.ModuleList(_mlp([2 * hidden + 4, hidden, hidden]) for _ in range(rounds))
+        self.updates = nn.ModuleList(_mlp([3 * hidden, hidden, hidden]) for _ in range(rounds))
+        self.head = _mlp([hidden, hidden, 2])
+        s = layout.slices
+        self._position, self._speed, self._offset = (s["position"], s["speed"],
+                                                     s["centroid_offset"])
+
+    def standardize_with(self, obs: np.ndarray) -> None:
+        """Fix the input standardization to the statistics of observations (…, D)."""
+        flat = torch.as_tensor(obs.reshape(-1, obs.shape[-1]), dtype=torch.float32)
+        self.mean.copy_(flat.mean(0))
+        self.std.copy_(flat.std(0).clamp_min(1e-3))
+
+    def forward(self, obs: torch.Tensor, sources: torch.Tensor, targets: torch.Tensor
+                ) -> torch.Tensor:
+        h = self.encode((obs - self.mean) / self.std)
+        pos, speed = obs[:, self._position], obs[:, self._speed]
+        offset = pos[sources] - pos[targets]
+        edge = torch.cat([offset, offset.norm(dim=1, keepdim=True),
+                          speed[sources] / speed[targets].clamp_min(1e-6)], dim=1)
+        count = torch.zeros(len(obs), 1).index_add_(0, targets, torch.ones(len(targets), 1))
+        for message, update in zip(self.messages, self.updates):
+            m = message(torch.cat([h[targets], h[sources], edge], dim=1))
+            mean = torch.zeros_like(h).index_add_(0, targets, m) / count.clamp_min(1.0)
+            # Robots with no neighbour keep a zero max (include_self with zeros would clip it).
+            top = torch.zeros_like(h).scatter_reduce_(0, targets[:, None].expand_as(m), m, "amax",
+                                                      include_self=False)
+            h = h + update(torch.cat([h, mean, top], dim=1))
+        if self.greedy_radius is None:
+            return torch.tanh(self.head(h))
+        offset = obs[:, self._offset]
+        reach = offset.norm(dim=1, keepdim=True).clamp_min(self.greedy_radius)
+        return offset / reach + 2.0 * torch.tanh(self.head(h))
+
+
+def batch_graphs(blocks: list[np.ndarray], layout: ObservationLayout
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Several teams as one disjoint graph: (observations (ΣN, D), sources, targets)."""
+    sources, targets, offset = [], [], 0
+    for block in blocks:
+        s, t = neighbour_graph(block, layout)
+        sources.append(s + offset)
+        targets.append(t + offset)
+        offset += len(block)
+    return (torch.as_tensor(np.concatenate(blocks), dtype=torch.float32),
+            torch.as_tensor(np.concatenate(sources)), torch.as_tensor(np.concatenate(targets)))

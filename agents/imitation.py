@@ -1,0 +1,332 @@
+"""``tocc imitate``: DAgger from the privileged planner into the decentralized GNN agent.
+
+    tocc imitate --out runs/gnn --iterations 6 --episodes 10 [--resume]
+
+Iteration k rolls out ``--episodes`` episodes in which each decision is the planner's with
+probability β_k = 0.5^k (the expert's own trajectories first, then more and more the learner's),
+and records at every decision the planner's action for the state the team is in: the learner is
+taught what to do where *it* goes, not only where the planner goes (Ross, Gordon and Bagnell
+2011). The network is then fitted to everything recorded so far (warm-started from the previous
+iteration), scored on validation starts of the paper's scenario against greedy, and saved.
+
+Worlds: the randomized family with a team size drawn from ``--sizes`` (2–32), and a fraction
+``--paper-fraction`` of episodes on the paper's scenario from random starts (seeds ≥ 100000, so
+the benchmark's held-out starts 1000–1019 and the validation starts 2000–2002 are never seen).
+
+Files in OUT: ``data/iter_<k>.npz`` (the recorded decisions), ``model.pt``/``.json`` (the latest
+network and its card), ``best.pt``/``.json`` (the best on the validation starts), and
+``progress.json`` (per iteration: β, decisions, loss, validation score, wall time). Every file is
+written atomically; ``--resume`` continues after the last finished iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tocc_env._io import atomic_write
+from tocc_env.scenario import Scenario
+
+VALIDATION_STARTS = (2000, 2001, 2002)
+_TRAIN_SEED_BASE = 100_000
+_TRAIN_SIDE = 100.0   # m: the side of every training world (the paper's and the randomized)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--resume", action="store_true",
+                   help="continue after the last iteration in OUT/progress.json")
+    p.add_argument("--iterations", type=int, default=6, help="DAgger iterations in all")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per iteration")
+    p.add_argument("--sizes", type=int, nargs=2, default=[2, 32], metavar=("MIN", "MAX"),
+                   help="team sizes of the randomized worlds (inclusive)")
+    p.add_argument("--paper-fraction", type=float, default=0.25,
+                   help="share of episodes on the paper's scenario (random starts)")
+    p.add_argument("--horizon", type=float, default=60.0, help="s per training episode")
+    p.add_argument("--action-repeat", type=int, default=5,
+                   help="env steps per decision (5 × dt 0.01 s = every 0.05 s)")
+    p.add_argument("--neighbors", type=int, default=6, help="K of the observation layout")
+    p.add_argument("--risk-map", type=int, default=8, help="M of the M×M risk map entry")
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--rounds", type=int, default=2, help="rounds of message passing")
+    p.add_argument("--greedy-radius", type=float, default=1.0,
+                   help="m: learn a correction of greedy with this slow-down radius (0: learn "
+                   "the whole action)")
+    p.add_argument("--epochs", type=int, default=4, help="passes over the data per iteration")
+    p.add_argument("--batch", type=int, default=64, help="teams per gradient step")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for the fitting")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--validation-starts", type=int, default=len(VALIDATION_STARTS),
+                   choices=range(len(VALIDATION_STARTS) + 1),
+                   help="paper starts 2000, 2001, … to score each iteration on (0: none, and "
+                   "no best.pt)")
+    p.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One rollout: the world, its start, the learner's weights and the mixture β."""
+
+    world: Scenario
+    start: int
+    beta: float
+    weights: dict[str, Any] | None
+    config: dict[str, Any]
+    rng_seed: int
+
+
+def training_world(index: int, seed: int, sizes: tuple[int, int], paper_fraction: float,
+                   horizon: float) -> tuple[Scenario, int]:
+    """The ``index``-th training world and its start seed (deterministic in ``seed``)."""
+    from tocc_env.scenarios import paper, randomized
+    rng = np.random.default_rng([seed, index])
+    start = _TRAIN_SEED_BASE + 1000 * seed + index
+    if rng.random() < paper_fraction:
+        return paper(horizon=horizon), start
+    n = int(rng.integers(sizes[0], sizes[1] + 1))
+    return randomized(rng, n_robots=n, horizon=horizon), start
+
+
+def _net(config: dict[str, Any], weights: dict[str, Any] | None):
+    from agents.gnn import CoverageGNN
+    from tocc_env.observation import ObservationLayout
+    net = CoverageGNN(ObservationLayout(n_neighbors=config["neighbors"],
+                                        risk_map=config["risk_map"]),
+                      hidden=config["hidden"], rounds=config["rounds"],
+                      greedy_radius=config["greedy_radius"])
+    if weights is not None:
+        net.load_state_dict(weights)
+    return net
+
+
+def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    """One DAgger episode: (observation blocks, the planner's actions there, mean H_t)."""
+    import torch
+
+    from agents.gnn_policy import GNNPolicy
+    from agents.trained_policy import CentroidVelocity
+    from baselines import make_policy
+    from tocc_env.parallel_env import TOCCParallelEnv
+    torch.set_num_threads(1)
+    cfg = job.config
+    env = TOCCParallelEnv(job.world, n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
+    expert = make_policy("planner", env.scenario, layout=env.layout)
+    learner = (GNNPolicy(_net(cfg, job.weights), env.scenario, action_repeat=cfg["repeat"])
+               if job.weights is not None else None)
+    # What the learner would see: the centroid velocity over its own period, not the env's step.
+    seen = CentroidVelocity(env.layout, env.scenario, cfg["repeat"] * env.scenario.dt)
+    rng = np.random.default_rng(job.rng_seed)
+    obs, _ = env.reset(seed=job.start)
+    expert.reset()
+    if learner is not None:
+        learner.reset()
+    blocks, labels, costs = [], [], []
+    actions: dict[str, np.ndarray] = {}
+    for step in range(env.scenario.max_steps):
+        if step % cfg["repeat"] == 0:
+            teacher = expert(obs)
+            block = np.stack([obs[a] for a in env.agents])
+            blocks.append(seen(block).astype(np.float32))
+            labels.append(np.stack([teacher[a] for a in env.agents]).astype(np.float32))
+            if learner is None or rng.random() < job.beta:
+                actions = teacher
+            else:
+                mine = learner.act(block)
+                actions = {a: mine[i] for i, a in enumerate(env.agents)}
+        obs, _, _, trunc, _ = env.step(actions)
+        costs.append(env.sim.time_cost)
+        if not env.agents or all(trunc.values()):
+            break
+    return blocks, labels, float(np.mean(costs))
+
+
+def _config(args: argparse.Namespace) -> dict[str, Any]:
+    return {"neighbors": args.neighbors, "risk_map": args.risk_map, "hidden": args.hidden,
+            "rounds": args.rounds, "repeat": args.action_repeat,
+            "greedy_radius": args.greedy_radius / _TRAIN_SIDE if args.greedy_radius > 0 else None}
+
+
+class Decisions:
+    """Every recorded decision: the teams' observation blocks, the planner's actions, and each
+    block's neighbour graph, in flat arrays with per-block offsets."""
+
+    def __init__(self) -> None:
+        self.obs: list[np.ndarray] = []
+        self.act: list[np.ndarray] = []
+        self.edges: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def add(self, blocks: list[np.ndarray], labels: list[np.ndarray], layout: Any) -> None:
+        from agents.gnn import neighbour_graph
+        self.obs += blocks
+        self.act += labels
+        self.edges += [neighbour_graph(b, layout) for b in blocks]
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    def save(self, path: Path, first: int) -> None:
+        """The decisions from index ``first`` on, as one ``.npz`` (atomically)."""
+        part = slice(first, len(self))
+        with atomic_write(path, "wb") as fh:
+            np.savez_compressed(fh, obs=np.concatenate(self.obs[part]),
+                                act=np.concatenate(self.act[part]),
+                                sizes=np.array([len(b) for b in self.obs[part]]))
+
+    def load(self, path: Path, layout: Any) -> None:
+        with np.load(path) as f:
+            cuts = np.cumsum(f["sizes"])[:-1]
+            self.add(np.split(f["obs"], cuts), np.split(f["act"], cuts), layout)
+
+    def batch(self, indices: np.ndarray) -> tuple[Any, Any, Any, Any]:
+        """(observations, sources, targets, actions) tensors of the teams ``indices``."""
+        import torch
+        offsets = np.cumsum([0] + [len(self.obs[i]) for i in indices[:-1]])
+        src = np.concatenate([self.edges[i][0] + o for i, o in zip(indices, offsets)])
+        dst = np.concatenate([self.edges[i][1] + o for i, o in zip(indices, offsets)])
+        return (torch.as_tensor(np.concatenate([self.obs[i] for i in indices])),
+                torch.as_tensor(src), torch.as_tensor(dst),
+                torch.as_tensor(np.concatenate([self.act[i] for i in indices])))
+
+
+def fit(net: Any, data: Decisions, *, epochs: int, batch: int, lr: float, seed: int) -> float:
+    """Mean-squared error regression of the network onto the planner's actions; the last
+    epoch's mean loss."""
+    import torch
+    torch.manual_seed(seed)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    rng = np.random.default_rng(seed)
+    net.train()
+    loss_sum = 0.0
+    for _ in range(epochs):
+        order = rng.permutation(len(data))
+        loss_sum, count = 0.0, 0
+        for k in range(0, len(order), batch):
+            obs, src, dst, act = data.batch(order[k:k + batch])
+            loss = torch.nn.functional.mse_loss(net(obs, src, dst), act)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += loss.item() * len(obs)
+            count += len(obs)
+        loss_sum /= max(count, 1)
+    net.eval()
+    return loss_sum
+
+
+def _score(item: tuple[str, int, dict[str, Any] | None, dict[str, Any]]) -> float:
+    """Episode-mean H_t of greedy (no weights) or the learner on a paper start."""
+    import torch
+
+    from agents.gnn_policy import GNNPolicy
+    from baselines import make_policy
+    from tocc_env.parallel_env import TOCCParallelEnv
+    from tocc_env.rollout import run_episode
+    torch.set_num_threads(1)
+    _, start, weights, cfg = item
+    env = TOCCParallelEnv("paper", n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
+    policy = (make_policy("greedy", env.scenario) if weights is None else
+              GNNPolicy(_net(cfg, weights), env.scenario, action_repeat=cfg["repeat"]))
+    return run_episode(env, policy, seed=start).mean_time_cost
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from agents.benchmark_run import init_worker
+    from agents.gnn_policy import read_gnn, save_gnn
+    out: Path = args.out
+    progress_path = out / "progress.json"
+    if args.resume:
+        if not progress_path.is_file():
+            raise SystemExit(f"--resume: {progress_path} does not exist")
+        progress = json.loads(progress_path.read_text())
+        recorded = progress["arguments"]
+        for key in ("neighbors", "risk_map", "hidden", "rounds", "greedy_radius", "action_repeat",
+                    "seed"):
+            setattr(args, key, recorded[key])
+    else:
+        if progress_path.exists():
+            raise SystemExit(f"{out} holds a run already: pass --resume, or another --out")
+        progress = {"arguments": {k: (str(v) if isinstance(v, Path) else v)
+                                  for k, v in vars(args).items() if k != "func"},
+                    "iterations": [], "greedy": None}
+    cfg = _config(args)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    net = _net(cfg, None)
+    data = Decisions()
+    done = len(progress["iterations"])
+    if done:
+        net, _ = read_gnn(out / "model.pt")
+        for k in range(done):
+            data.load(out / "data" / f"iter_{k}.npz", net.layout)
+    (out / "data").mkdir(parents=True, exist_ok=True)
+    start_wall = time.perf_counter() - sum(it["wall_s"] for it in progress["iterations"])
+    bar = tqdm(total=args.iterations * args.episodes, initial=done * args.episodes,
+               desc="imitate", unit="episode", disable=args.no_progress)
+    with contextlib.ExitStack() as stack:
+        # spawn, not fork: numba's and torch's thread pools are not fork-safe.
+        pool = stack.enter_context(ProcessPoolExecutor(
+            args.workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=init_worker)) if args.workers > 1 else None
+        each = pool.map if pool is not None else map
+        starts = VALIDATION_STARTS[:args.validation_starts]
+        if progress["greedy"] is None:
+            progress["greedy"] = list(each(_score, [("greedy", s, None, cfg)
+                                                        for s in starts]))
+        for k in range(done, args.iterations):
+            t0 = time.perf_counter()
+            beta = 0.5 ** k
+            weights = None if k == 0 else {n: t.clone() for n, t in net.state_dict().items()}
+            jobs = []
+            for e in range(args.episodes):
+                index = k * args.episodes + e
+                world, start = training_world(index, args.seed, tuple(args.sizes),
+                                              args.paper_fraction, args.horizon)
+                jobs.append(Job(world, start, beta, weights, cfg, rng_seed=index))
+            first = len(data)
+            teacher_costs = []
+            for blocks, labels, cost in each(rollout, jobs):
+                data.add(blocks, labels, net.layout)
+                teacher_costs.append(cost)
+                bar.update()
+            data.save(out / "data" / f"iter_{k}.npz", first)
+            if k == 0:
+                net.standardize_with(np.concatenate(data.obs))
+            loss = fit(net, data, epochs=args.epochs, batch=args.batch, lr=args.lr,
+                       seed=args.seed + k)
+            weights = {n: t.clone() for n, t in net.state_dict().items()}
+            scores = list(each(_score, [("gnn", s, weights, cfg) for s in starts]))
+            ratio = float(np.sum(scores) / np.sum(progress["greedy"])) if starts else None
+            record = {"iteration": k, "beta": beta, "decisions": len(data),
+                      "loss": loss, "validation": scores, "x_greedy": ratio,
+                      "wall_s": time.perf_counter() - t0}
+            card = {"training": {"recipe": "DAgger from the planner", "iterations": k + 1,
+                                 "arguments": progress["arguments"],
+                                 "validation_x_greedy": ratio}}
+            save_gnn(net, out / "model.pt", action_repeat=cfg["repeat"], extra=card)
+            best = min([it["x_greedy"] for it in progress["iterations"]
+                        if it["x_greedy"] is not None] + [np.inf])
+            if ratio is not None and ratio < best:
+                save_gnn(net, out / "best.pt", action_repeat=cfg["repeat"], extra=card)
+            progress["iterations"].append(record)
+            with atomic_write(progress_path) as fh:
+                fh.write(json.dumps(progress, indent=1) + "\n")
+            tqdm.write(f"iteration {k}: beta {beta:.3f}, {len(data)} decisions, loss {loss:.4f}, "
+                       f"validation {ratio if ratio is None else round(ratio, 4)}x greedy, "
+                       f"{record['wall_s']:.0f} s, "
+                       f"{time.perf_counter() - start_wall:.0f} s in all")
+    bar.close()
+    return 0

@@ -1,0 +1,219 @@
+"""The message-passing agent (issue 11): the risk map it reads, the graph it talks over, its
+invariance to relabelling, one model for every team size, and DAgger's files and resume."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+torch = pytest.importorskip("torch")
+
+from agents.checkpoints import ModelLoadError, load_checkpoint
+from agents.gnn import CoverageGNN, neighbour_graph
+from agents.gnn_policy import load_gnn, read_gnn, save_gnn
+from agents.imitation import Decisions, fit
+from tocc_env.observation import ObservationLayout
+from tocc_env.parallel_env import TOCCParallelEnv
+from tocc_env.scenarios import paper, randomized
+
+
+def _overlap(lo: np.ndarray, hi: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Length of [lo_k, hi_k] ∩ [edges_c, edges_c+1] for every block k and grid cell c."""
+    return np.clip(np.minimum(hi[:, None], edges[None, 1:])
+                   - np.maximum(lo[:, None], edges[None, :-1]), 0.0, None)
+
+
+def _reference_map(p: np.ndarray, side: float, density: np.ndarray, m: int) -> np.ndarray:
+    """The risk map by exact overlaps of each block with each grid cell (no summed-area table)."""
+    n = density.shape[0]
+    edges = np.linspace(0.0, side, n + 1)
+    w = 2.0 * side / m
+    lo_x = p[0] - side + w * np.arange(m)
+    lo_y = p[1] - side + w * np.arange(m)
+    wx = _overlap(lo_x, lo_x + w, edges)          # (M blocks along x, n columns)
+    wy = _overlap(lo_y, lo_y + w, edges)          # (M blocks along y, n rows)
+    return (wy @ density @ wx.T) / (w * w) / density.max()
+
+
+@settings(max_examples=40, deadline=None)
+@given(x=st.floats(0.0, 100.0), y=st.floats(0.0, 100.0), m=st.integers(1, 9),
+       seed=st.integers(0, 10_000))
+def test_risk_map_is_the_exact_block_mean(x, y, m, seed):
+    sc = randomized(seed, n_robots=2)
+    density = sc.risk.grid(1.7)
+    layout = ObservationLayout(risk_map=m)
+    got = layout.maps(np.array([[x, y], [y, x]]), sc.side, density)
+    for i, p in enumerate(([x, y], [y, x])):
+        want = _reference_map(np.array(p), sc.side, density, m)
+        np.testing.assert_allclose(got[i].reshape(m, m), want, rtol=1e-5, atol=1e-6)
+
+
+def test_risk_map_is_continuous_in_the_position():
+    sc = paper()
+    density = sc.risk.grid(0.0)
+    layout = ObservationLayout(risk_map=8)
+    a = layout.maps(np.array([[37.0, 52.0]]), sc.side, density)
+    b = layout.maps(np.array([[37.0 + 1e-6, 52.0]]), sc.side, density)
+    assert np.abs(a - b).max() < 1e-5
+
+
+def test_risk_map_in_the_env_and_defaults_unchanged():
+    plain = TOCCParallelEnv("paper")
+    mapped = TOCCParallelEnv("paper", risk_map=6)
+    a, _ = plain.reset(seed=4)
+    b, _ = mapped.reset(seed=4)
+    assert plain.layout.size == ObservationLayout().size
+    assert mapped.layout.size == plain.layout.size + 36
+    for agent in a:
+        np.testing.assert_array_equal(b[agent][:plain.layout.size], a[agent])
+        entry = b[agent][mapped.layout.slices["risk_map"]]
+        assert entry.shape == (36,) and entry.min() >= 0.0 and entry.max() <= 1.0
+    # The whole of Q is always in the window: the mean over all blocks is the mean ψ over Q / 4.
+    sim = mapped.sim
+    whole = b["robot_0"][mapped.layout.slices["risk_map"]].mean() * 4 * sim.density.max()
+    assert math.isclose(whole, sim.density.mean(), rel_tol=1e-5)
+
+
+def test_risk_map_refused_where_it_cannot_be_built():
+    with pytest.raises(ValueError, match="risk_map"):
+        TOCCParallelEnv("paper", risk_map=4, sensing_radius=30.0)
+    with pytest.raises(ValueError, match="risk_map"):
+        ObservationLayout(risk_map=-1)
+
+
+def _team(n: int, seed: int = 3) -> tuple[TOCCParallelEnv, np.ndarray]:
+    env = TOCCParallelEnv(randomized(seed, n_robots=n), n_neighbors=6, risk_map=4)
+    obs, _ = env.reset(seed=seed)
+    return env, np.stack([obs[a] for a in env.agents])
+
+
+@pytest.mark.parametrize("n", [2, 5, 12])
+def test_graph_is_the_observed_neighbours(n):
+    env, block = _team(n)
+    src, dst = neighbour_graph(block, env.layout)
+    got = np.zeros((n, n), dtype=bool)
+    got[dst, src] = True
+    # Independent: the K nearest Voronoi neighbours from the sim's adjacency, made symmetric.
+    adj = env.sim.stats.adjacency
+    pos = env.sim.positions
+    want = np.zeros((n, n), dtype=bool)
+    for i in range(n):
+        nbrs = [j for j in np.argsort(np.linalg.norm(pos - pos[i], axis=1), kind="stable")
+                if j != i and adj[i, j]][:6]
+        want[i, nbrs] = True
+    want |= want.T
+    np.testing.assert_array_equal(got, want)
+
+
+def _net(layout: ObservationLayout, seed: int = 0) -> CoverageGNN:
+    torch.manual_seed(seed)
+    return CoverageGNN(layout, hidden=16, rounds=2)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_actions_follow_a_relabelling(seed):
+    env, block = _team(9, seed)
+    net = _net(env.layout, seed)
+    policy_actions = _actions(net, block, env.layout)
+    perm = np.random.default_rng(seed).permutation(len(block))
+    relabelled = _actions(net, block[perm], env.layout)
+    np.testing.assert_allclose(relabelled, policy_actions[perm], rtol=1e-5, atol=1e-6)
+
+
+def _actions(net: CoverageGNN, block: np.ndarray, layout: ObservationLayout) -> np.ndarray:
+    src, dst = neighbour_graph(block, layout)
+    with torch.no_grad():
+        return net(torch.as_tensor(block), torch.as_tensor(src), torch.as_tensor(dst)).numpy()
+
+
+def test_one_model_for_2_16_and_64_robots(tmp_path):
+    layout = ObservationLayout(n_neighbors=6, risk_map=4)
+    path = save_gnn(_net(layout), tmp_path / "tiny", action_repeat=5)
+    for n in (2, 16, 64):
+        sc = randomized(11, n_robots=n, horizon=0.2)
+        policy = load_checkpoint(path, sc, trust=True)
+        env = TOCCParallelEnv(sc, n_neighbors=6, risk_map=4)
+        obs, _ = env.reset(seed=1)
+        policy.reset()
+        for _ in range(3):
+            actions = policy(obs)
+            assert set(actions) == set(env.agents)
+            assert all(a.shape == (2,) and np.all(np.abs(a) <= 1.0) for a in actions.values())
+            obs, *_ = env.step(actions)
+
+
+def test_saved_model_round_trips_and_bad_cards_are_named(tmp_path):
+    layout = ObservationLayout(n_neighbors=6, risk_map=4)
+    net = _net(layout, 5)
+    path = save_gnn(net, tmp_path / "m", action_repeat=5, extra={"note": "x"})
+    again, card = read_gnn(path)
+    assert card["note"] == "x" and card["format"] == "tocc_env.gnn-policy/1"
+    for (k, a), b in zip(net.state_dict().items(), again.state_dict().values()):
+        assert torch.equal(a, b), k
+    card["risk_map"] = 5
+    path.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(ModelLoadError, match="does not fit"):
+        read_gnn(path)
+    path.with_suffix(".json").write_text("{")
+    with pytest.raises(ModelLoadError, match="unreadable"):
+        read_gnn(path)
+    save_gnn(net, tmp_path / "m", action_repeat=5)
+    with pytest.raises(ValueError, match="range-limited"):
+        load_gnn(path, paper(sensing_radius=30.0))
+
+
+def test_fit_learns_a_planner_like_rule():
+    """Imitation fits an action that depends on the neighbours (a target the own observation
+    alone does not give): the loss falls well below the labels' variance."""
+    env, _ = _team(6)
+    layout = env.layout
+    data = Decisions()
+    rng = np.random.default_rng(0)
+    blocks, labels = [], []
+    for k in range(40):
+        env.reset(seed=100 + k)
+        block = env.sim.observations().copy()
+        pos = block[:, layout.slices["position"]]
+        src, dst = neighbour_graph(block, layout)
+        centre = np.zeros_like(pos)
+        np.add.at(centre, dst, pos[src])
+        count = np.bincount(dst, minlength=len(block))[:, None]
+        target = np.where(count > 0, centre / np.maximum(count, 1) - pos, 0.0)
+        blocks.append(block)
+        labels.append(np.tanh(5 * target).astype(np.float32))
+    data.add(blocks, labels, layout)
+    net = _net(layout)
+    net.standardize_with(np.concatenate(blocks))
+    variance = float(np.var(np.concatenate(labels)))
+    loss = fit(net, data, epochs=60, batch=8, lr=3e-3, seed=int(rng.integers(100)))
+    assert loss < 0.25 * variance
+
+
+def test_imitate_writes_its_files_and_resumes_where_it_stopped(tmp_path):
+    from agents.cli import main
+    base = ["imitate", "--iterations", "2", "--episodes", "2", "--horizon", "0.3", "--epochs", "2",
+            "--workers", "1", "--no-progress", "--sizes", "2", "4", "--neighbors", "3",
+            "--risk-map", "2", "--hidden", "8", "--validation-starts", "0"]
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    assert main(base + ["--out", str(whole)]) == 0
+    stopped = base.copy()
+    stopped[stopped.index("--iterations") + 1] = "1"
+    assert main(stopped + ["--out", str(parts)]) == 0
+    with pytest.raises(SystemExit, match="--resume"):
+        main(stopped + ["--out", str(parts)])
+    assert main(base + ["--out", str(parts), "--resume"]) == 0
+    a, card = read_gnn(whole / "model.pt")
+    b, _ = read_gnn(parts / "model.pt")
+    for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(x, y), k
+    progress = json.loads((whole / "progress.json").read_text())
+    assert [it["iteration"] for it in progress["iterations"]] == [0, 1]
+    assert [it["beta"] for it in progress["iterations"]] == [1.0, 0.5]
+    assert progress["iterations"][1]["decisions"] > progress["iterations"][0]["decisions"] > 0
+    assert card["training"]["iterations"] == 2
+    assert sorted(p.name for p in (whole / "data").iterdir()) == ["iter_0.npz", "iter_1.npz"]
