@@ -14,7 +14,9 @@ COMMANDS = {
     "reproduce": ("agents.reproduce", "reproduce the paper's Section 5 (figures, GIF, claims table)"),
     "train": ("agents.train", "train an RL agent (PPO by default) with checkpoints and resume"),
     "benchmark": ("agents.benchmark", "benchmark every policy on the paper's and held-out scenarios"),
+    "imitate": ("agents.imitation", "DAgger from the planner into the GNN agent (any team size)"),
     "train-rllib": ("agents.rllib_train", "distributed PPO with RLlib (Ray; the 'distributed' extra)"),
+    "docs-figures": ("agents.docs_figures", "make the documentation site's figures (docs/figures)"),
 }
 
 

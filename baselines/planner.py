@@ -61,6 +61,8 @@ class PlannerController(LocalController):
     - ``margin``: relative improvement a new plan needs (0.01).
     - ``radius``: m, greedy's slow-down radius (as :class:`~baselines.GreedyCentroidController`),
       also the distance at which a robot has reached its target.
+    - ``lloyd_iterations``: iterations of the generalized Lloyd map from each random start
+      (40; half as many to refine a reassigned optimum).
     - ``seed``: of the restarts' random starts (reset at every episode: deterministic).
     - ``layout``: the env's observation layout.
 

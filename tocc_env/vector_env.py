@@ -105,7 +105,10 @@ class BatchedCoverageSim:
     Args:
         scenario: one scenario for every world, or a family resampled per world at its reset.
         num_worlds: B.
-        reward, reward_scale, n_neighbors, risk_patch: as for ``CoverageSim``.
+        reward: as for ``CoverageSim``.
+        reward_scale: as for ``CoverageSim``.
+        n_neighbors: as for ``CoverageSim``.
+        risk_patch: as for ``CoverageSim``.
     """
 
     live_worlds = False   # world(b) returns a snapshot
