@@ -45,6 +45,7 @@ nav:
   - Agents:
       - Training and evaluation: agents.md
       - "Model card: ppo_shared": agents/ppo_shared.md
+      - "Model card: gnn_dagger": agents/gnn_dagger.md
       - Many machines (RLlib): agents/rllib.md
   - Results:
       - The benchmark: results/benchmark.md

@@ -113,15 +113,3 @@ class CoverageGNN(nn.Module):
         reach = offset.norm(dim=1, keepdim=True).clamp_min(self.greedy_radius)
         return offset / reach + 2.0 * torch.tanh(self.head(h))
 
-
-def batch_graphs(blocks: list[np.ndarray], layout: ObservationLayout
-                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Several teams as one disjoint graph: (observations (ΣN, D), sources, targets)."""
-    sources, targets, offset = [], [], 0
-    for block in blocks:
-        s, t = neighbour_graph(block, layout)
-        sources.append(s + offset)
-        targets.append(t + offset)
-        offset += len(block)
-    return (torch.as_tensor(np.concatenate(blocks), dtype=torch.float32),
-            torch.as_tensor(np.concatenate(sources)), torch.as_tensor(np.concatenate(targets)))

@@ -55,9 +55,16 @@ class GNNPolicy(TrainedPolicy):
     def _act(self, obs: np.ndarray) -> np.ndarray:
         block = obs.astype(np.float32)
         sources, targets = neighbour_graph(block, self.layout)
-        with torch.no_grad():
-            actions = self.net(torch.as_tensor(block), torch.as_tensor(sources),
-                               torch.as_tensor(targets)).numpy()
+        # One thread: a team's graph is far too small for torch's thread pool to pay, and on a
+        # loaded machine its spinning threads made each call ~100× slower.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with torch.no_grad():
+                actions = self.net(torch.as_tensor(block), torch.as_tensor(sources),
+                                   torch.as_tensor(targets)).numpy()
+        finally:
+            torch.set_num_threads(threads)
         actions[block[:, self.layout.slices["dispatched"].start] > 0.5] = 0.0
         return actions
 

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 
+from agents.benchmark_run import observation_options
 from agents.checkpoints import ModelLoadError, load_checkpoint
 from agents.gnn import CoverageGNN, neighbour_graph
 from agents.gnn_policy import load_gnn, read_gnn, save_gnn
@@ -131,13 +132,33 @@ def _actions(net: CoverageGNN, block: np.ndarray, layout: ObservationLayout) -> 
         return net(torch.as_tensor(block), torch.as_tensor(src), torch.as_tensor(dst)).numpy()
 
 
-def test_one_model_for_2_16_and_64_robots(tmp_path):
-    layout = ObservationLayout(n_neighbors=6, risk_map=4)
+def test_shipped_agent_follows_a_relabelling():
+    from agents import load_policy
+    sc = randomized(21, n_robots=9)
+    policy = load_policy("gnn_dagger", sc)
+    env = TOCCParallelEnv(sc, **observation_options(policy))
+    obs, _ = env.reset(seed=2)
+    for _ in range(3):   # past the first call, which sees no centroid velocity
+        obs, *_ = env.step(policy(obs))
+    block = np.stack([obs[a] for a in env.agents]).astype(np.float32)
+    perm = np.random.default_rng(0).permutation(len(block))
+    np.testing.assert_allclose(_actions(policy.net, block[perm], policy.layout),
+                               _actions(policy.net, block, policy.layout)[perm],
+                               rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("shipped", [False, True])
+def test_one_model_for_2_16_and_64_robots(tmp_path, shipped):
+    layout = ObservationLayout(n_neighbors=6, risk_map=8)
     path = save_gnn(_net(layout), tmp_path / "tiny", action_repeat=5)
     for n in (2, 16, 64):
         sc = randomized(11, n_robots=n, horizon=0.2)
-        policy = load_checkpoint(path, sc, trust=True)
-        env = TOCCParallelEnv(sc, n_neighbors=6, risk_map=4)
+        if shipped:
+            from agents import load_policy
+            policy = load_policy("gnn_dagger", sc)
+        else:
+            policy = load_checkpoint(path, sc, trust=True)
+        env = TOCCParallelEnv(sc, **observation_options(policy))
         obs, _ = env.reset(seed=1)
         policy.reset()
         for _ in range(3):
@@ -217,3 +238,15 @@ def test_imitate_writes_its_files_and_resumes_where_it_stopped(tmp_path):
     assert progress["iterations"][1]["decisions"] > progress["iterations"][0]["decisions"] > 0
     assert card["training"]["iterations"] == 2
     assert sorted(p.name for p in (whole / "data").iterdir()) == ["iter_0.npz", "iter_1.npz"]
+
+
+def test_shipped_agent_is_deterministic():
+    from agents import load_policy
+    from tocc_env.rollout import run_episode
+    sc = randomized(8, n_robots=7, horizon=1.0)
+    runs = []
+    for _ in range(2):
+        policy = load_policy("gnn_dagger", sc)
+        env = TOCCParallelEnv(sc, **observation_options(policy))
+        runs.append(run_episode(env, policy, seed=3).positions)
+    np.testing.assert_array_equal(runs[0], runs[1])
