@@ -9,7 +9,7 @@ import pytest
 from _visibility_reference import WORLDS, Reference, free_points, random_rectangles
 
 from tocc_env import scenarios
-from tocc_env.geodesic import geodesic_partition
+from tocc_env.geodesic import _NEAR, _wraps, geodesic_partition
 from tocc_env.geometry import free_space, square
 from tocc_env.partition import partition_numpy
 
@@ -317,9 +317,6 @@ def test_sight_lines_along_walls_and_from_grid_points_match_the_reference():
     assert (_each_alone(pos, v, psi, fs, ref) <= 1e-5).all()
 
 
-@pytest.mark.xfail(strict=True, reason="geodesic kernel: its shadow wedges are open, so a line "
-                   "from a robot through two corners of an obstacle (its diagonal) counts as in "
-                   "sight; remove this marker once the kernel blocks it (FreeSpace does)")
 def test_a_sight_line_through_two_corners_is_blocked():
     # y = x runs through the corners (50, 50) and (60, 60) of the square [50, 60]², across its
     # interior: the cell centred at (60.5, 60.5) is not in sight of a robot at (45, 45).
@@ -337,3 +334,36 @@ def test_a_sight_line_through_two_corners_is_blocked():
     pos = np.array([[45.0, 45.0], [10.5, 10.5], [80.5, 80.5]])
     v = np.array([8.0, 10.0, 12.0])
     assert (_each_alone(pos, v, fs.mask * 1.0, fs, ref) <= 1e-5).all()
+
+
+@pytest.mark.parametrize("name", ["mixed", "U+obstacle", "random2"])
+def test_shortest_paths_only_bend_where_the_kernel_lets_them(name):
+    # The kernel drops the corners in sight that a path from the robot cannot bend at (the line
+    # from the robot does not graze them): FreeSpace's own shortest paths never do.
+    sc, ref = world(name)
+    fs = sc.free_space
+    rng = np.random.default_rng(3)
+    pts = free_points(ref, rng, 60)
+    index = {tuple(v): k for k, v in enumerate(fs.vertices)}
+    bends = 0
+    for p, q in zip(pts[:30], pts[30:]):
+        path = fs.shortest_path(p, q)
+        if len(path) > 2:
+            v = index[tuple(path[1])]
+            assert _wraps(p[0], p[1], path[1, 0], path[1, 1], fs.corners[v], _NEAR * sc.side)
+            bends += 1
+    assert bends > 5
+
+
+def test_the_kernel_is_deterministic_and_a_pure_function_of_its_inputs():
+    sc, ref = world("random1")
+    fs = sc.free_space
+    pos, v = robots(sc, ref, 6, 17)
+    psi = density(sc, 17)
+    a = geodesic_partition(pos, v, psi, fs, marginal=True, mean_time=True)
+    other, w = robots(sc, ref, 4, 18)
+    geodesic_partition(other, w, psi, fs)   # whatever another call leaves behind
+    b = geodesic_partition(pos, v, psi, fs, marginal=True, mean_time=True)
+    for key in ("labels", "mass", "centroid", "cost", "marginal", "mean_time", "gradient",
+                "adjacency", "neighbors"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)

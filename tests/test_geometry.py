@@ -252,3 +252,49 @@ def test_a_cut_is_accepted_when_allowed_and_closed_rings_are_read():
     assert sc.obstacles == (BOX,)
     assert scenarios.paper().geodesic is False
     assert scenarios.paper(area=WORLDS["U"]["area"]).geodesic is True
+
+
+# -- the geodesic kernel's layout ---------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["mixed", "U", "random0"])
+def test_tiles_lay_out_the_table_and_cells_tile_by_tile(name):
+    sc, _ = cached(name)
+    fs = sc.free_space
+    n, V, tile = fs.resolution, len(fs.vertices), 16
+    nt = -(-n // tile)
+    box, tmin, table, cells = fs.tiles(tile)
+    assert table.shape == (V, nt * nt, tile * tile) and cells.shape == (nt * nt, 3, tile * tile)
+    want = fs.table.T.reshape(V, n, n)
+    for t in (0, nt + 1, nt * nt - 1):   # a full tile and a tile at the grid's edge
+        tr, tc = divmod(t, nt)
+        rows, cols = min(tile, n - tr * tile), min(tile, n - tc * tile)
+        got = table[:, t].reshape(V, tile, tile)
+        np.testing.assert_array_equal(
+            got[:, :rows, :cols], want[:, tr * tile:tr * tile + rows, tc * tile:tc * tile + cols])
+        assert np.isinf(got[:, rows:]).all() and np.isinf(got[:, :, cols:]).all()   # padding
+        x, y, start = cells[t].reshape(3, tile, tile)
+        iy, ix = tr * tile + np.arange(rows), tc * tile + np.arange(cols)
+        np.testing.assert_array_equal(x[:rows, :cols], np.broadcast_to(fs.centres[ix], (rows, cols)))
+        np.testing.assert_array_equal(y[:rows, :cols].T, np.broadcast_to(fs.centres[iy], (cols, rows)))
+        free = np.zeros((tile, tile), dtype=bool)
+        free[:rows, :cols] = fs.mask[np.ix_(iy, ix)]
+        np.testing.assert_array_equal(start, np.where(free, np.inf, 0.0))
+        if free.any():
+            np.testing.assert_array_equal(box[t], [x[free].min(), x[free].max(), y[free].min(),
+                                                   y[free].max()])
+            np.testing.assert_array_equal(tmin[t], got.reshape(V, -1)[:, free.ravel()].min(axis=1))
+        else:
+            assert box[t, 0] > box[t, 1]
+
+
+def test_only_edges_with_free_space_behind_them_cast_shadows():
+    sc, _ = cached("mixed")
+    fs = sc.free_space
+    # The square area's walls have nothing behind them; every obstacle wall has.
+    on_area = np.array([(x0 == x1 and x0 in (0.0, sc.side)) or (y0 == y1 and y0 in (0.0, sc.side))
+                        for x0, y0, x1, y1 in fs.edges])
+    assert on_area.sum() == 4
+    np.testing.assert_array_equal(fs.casts, ~on_area)
+    # Each corner record holds the corner next to its vertex and the ring's vertices beside it.
+    assert fs.corners.shape == (len(fs.vertices), 6)
+    assert (np.hypot(*(fs.corners[:, :2] - fs.vertices).T) < 1e-6 * sc.side).all()

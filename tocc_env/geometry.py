@@ -10,7 +10,8 @@ that stick into it, and the inward corners of a non-convex area). So with
 * ``vertex_distance``: the all-pairs shortest paths between them over the visibility graph
   (scipy's Dijkstra);
 * ``table``: for every grid cell centre q and vertex v, the free-space distance from v to q
-  (``min_u vertex_distance[v, u] + ‖u − q‖`` over the vertices u in sight of q), static;
+  (``min_u vertex_distance[v, u] + ‖u − q‖`` over the vertices u in sight of q), static; the
+  geodesic kernel reads it laid out tile by tile (:meth:`FreeSpace.tiles`);
 
 the distance from any point p to a cell centre q is ``‖p − q‖`` where q is in sight of p and
 ``min_v ‖p − v‖ + table[q, v]`` over the vertices v in sight of p otherwise: exact, and the
@@ -104,7 +105,7 @@ def _sight(points, targets, edges, out):
 
 @njit(cache=True, parallel=True)
 def _cell_table(qx, qy, free, verts, vdist, edges, out):
-    """out[g, v]: the free-space distance from vertex v to cell centre g (inf where the cell is
+    """out[v, g]: the free-space distance from vertex v to cell centre g (inf where the cell is
     not free or no path exists); a path to q leaves its last vertex u straight for q."""
     n = qx.size
     V = verts.shape[0]
@@ -113,7 +114,7 @@ def _cell_table(qx, qy, free, verts, vdist, edges, out):
         for ix in range(n):
             g = iy * n + ix
             for v in range(V):
-                out[g, v] = np.inf
+                out[v, g] = np.inf
             if not free[iy, ix]:
                 continue
             x, y = qx[ix], qy[iy]
@@ -127,7 +128,7 @@ def _cell_table(qx, qy, free, verts, vdist, edges, out):
                 for u in range(V):
                     d = vdist[v, u] + seen[u]
                     best = min(best, d)
-                out[g, v] = best
+                out[v, g] = best
 
 
 @njit(cache=True)
@@ -179,7 +180,12 @@ class FreeSpace:
         vertex_distance: (V, V) shortest-path lengths between them (inf between pieces).
         mask: (n, n) bool, ``mask[iy, ix]``: whether the cell centre is in free space.
         table: (n², V) the distance from each vertex to each cell centre (row ``iy·n + ix``),
-            inf at cells outside free space (built on first use).
+            inf at cells outside free space (built on first use; the geodesic kernel reads
+            these distances laid out by :meth:`tiles`).
+        corners: (V, 6) each vertex's corner before the nudge and the boundary's vertices
+            before and after it (which way the walls at the corner run).
+        casts: (E,) bool, whether anything in free space lies behind each edge (an edge
+            without, such as a wall of a convex area, hides nothing).
         pieces: the number of connected pieces of free space.
     """
 
@@ -194,15 +200,18 @@ class FreeSpace:
         parts = [orient(p, 1.0) for p in parts if not p.is_empty and p.area > 0]
         self.pieces = len(parts)
         self.shape = MultiPolygon(parts) if len(parts) > 1 else (parts[0] if parts else shape)
-        edges, reflex = [], []
+        edges, reflex, sides = [], [], []
         for part in parts:
             for ring in (part.exterior, *part.interiors):
                 xy = np.asarray(ring.coords)[:-1]
                 nxt = np.roll(xy, -1, axis=0)
                 edges.append(np.hstack([xy, nxt]))
-                reflex.append(_reflex(xy, _NUDGE * self.side))
+                moved, around = _reflex(xy, _NUDGE * self.side)
+                reflex.append(moved)
+                sides.append(around)
         self.edges = np.ascontiguousarray(np.vstack(edges)) if edges else np.empty((0, 4))
         self.vertices = np.ascontiguousarray(np.vstack(reflex)) if reflex else np.empty((0, 2))
+        self.corners = np.ascontiguousarray(np.vstack(sides)) if sides else np.empty((0, 6))
         V = len(self.vertices)
         seen = np.empty((V, V), dtype=np.bool_)
         _sight(self.vertices, self.vertices, self.edges, seen)
@@ -218,63 +227,65 @@ class FreeSpace:
         self.centres = c
         self.mask = shapely.contains_xy(self.shape, c[None, :], c[:, None])
         self._table: np.ndarray | None = None
-        self._tile_minimum: dict[int, np.ndarray] = {}
-        self._tile_layout: dict[int, tuple[np.ndarray, ...]] = {}
+        self._tiles: dict[int, tuple[np.ndarray, ...]] = {}
+        self.casts = _casts(self.edges, np.vstack([self.vertices, _free_centres(self.mask, c)]),
+                            self.side)
+
+    def _corner_cells(self) -> np.ndarray:
+        """(V, n²) the distance from each vertex to each cell centre (inf outside free space)."""
+        n = self.resolution
+        out = np.empty((len(self.vertices), n * n))
+        _cell_table(self.centres, self.centres, self.mask, self.vertices,
+                    np.ascontiguousarray(self.vertex_distance), self.edges, out)
+        return out
 
     @property
     def table(self) -> np.ndarray:
         if self._table is None:
-            n = self.resolution
-            out = np.empty((n * n, len(self.vertices)))
-            _cell_table(self.centres, self.centres, self.mask, self.vertices,
-                        np.ascontiguousarray(self.vertex_distance), self.edges, out)
-            self._table = out
+            self._table = self._corner_cells().T
         return self._table
 
-    def tile_minimum(self, tile: int) -> np.ndarray:
-        """(T, T, V): per ``tile``×``tile``-cell tile of the grid (T = ⌈n / tile⌉ per side, row
-        first), the least :attr:`table` distance from each vertex to the tile's free cells: a
-        lower bound the geodesic kernel prunes corners with."""
-        if tile not in self._tile_minimum:
+    def tiles(self, tile: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The distances to the cells laid out for the geodesic kernel, tile by tile, built once
+        per ``tile``: tiles of ``tile``×``tile`` cells (tile ``t = tr·T + tc``, T = ⌈n / tile⌉
+        per side, row first), each cell at ``c = row·tile + column`` within its tile, cells
+        past the grid's edge padding (inf, not free).
+
+        Returns ``(box, tmin, table, cells)``: ``box`` (T², 4) x_min, x_max, y_min, y_max of
+        each tile's free cell centres (x_min > x_max where it has none); ``tmin`` (T², V) the
+        least distance from each vertex to its free cells; ``table`` (V, T², tile²) the distance
+        from each vertex to each cell (:attr:`table`, rearranged: a tile's cells are
+        contiguous); ``cells`` (T², 3, tile²) each cell's centre x, y (the padding repeats the
+        last row and column) and inf where it is free, 0 where not (the kernel's start).
+        """
+        if tile not in self._tiles:
             n, V = self.resolution, len(self.vertices)
             nt = -(-n // tile)
-            grid = np.full((nt * tile, nt * tile, V), np.inf)
-            grid[:n, :n] = self.table.reshape(n, n, V)
-            self._tile_minimum[tile] = grid.reshape(nt, tile, nt, tile, V).min(axis=(1, 3))
-        return self._tile_minimum[tile]
-
-    def tile_layout(self, tile: int) -> tuple[np.ndarray, ...]:
-        """The free cells tile by tile, laid out once per ``tile`` for the geodesic kernel.
-
-        Tiles are ``tile``×``tile`` cells, row first (tile ``t = tr·T + tc``, T = ⌈n / tile⌉),
-        and within a tile the free cells come row by row. Returns ``(start, box, x, y, cell,
-        tmin)``: tile t's free cells are ``start[t]:start[t + 1]`` of the (M,) arrays ``x``,
-        ``y`` (their centres) and ``cell`` (their row ``iy·n + ix`` of :attr:`table`, int64);
-        ``box[t]`` (T², 4) is x_min, x_max, y_min, y_max of those centres; ``tmin`` (T², V)
-        is :meth:`tile_minimum` with one row per tile."""
-        if tile not in self._tile_layout:
-            n, V = self.resolution, len(self.vertices)
-            nt = -(-n // tile)
-            iy, ix = np.nonzero(self.mask)            # row-major: iy, then ix
-            t = (iy // tile) * nt + ix // tile
-            order = np.argsort(t, kind="stable")      # tile by tile, row-major inside each
-            iy, ix, t = iy[order], ix[order], t[order]
-            start = np.zeros(nt * nt + 1, dtype=np.int64)
-            np.cumsum(np.bincount(t, minlength=nt * nt), out=start[1:])
-            x = np.ascontiguousarray(self.centres[ix])
-            y = np.ascontiguousarray(self.centres[iy])
-            box = np.zeros((nt * nt, 4))
-            full = np.flatnonzero(start[1:] > start[:-1])
-            if full.size:
-                first = start[full]
-                box[full, 0] = np.minimum.reduceat(x, first)
-                box[full, 1] = np.maximum.reduceat(x, first)
-                box[full, 2] = np.minimum.reduceat(y, first)
-                box[full, 3] = np.maximum.reduceat(y, first)
-            cell = (iy * n + ix).astype(np.int64)
-            tmin = np.ascontiguousarray(self.tile_minimum(tile).reshape(nt * nt, V))
-            self._tile_layout[tile] = (start, box, x, y, cell, tmin)
-        return self._tile_layout[tile]
+            pad = nt * tile
+            grid = np.full((V, pad, pad), np.inf)
+            dist = self._table.T if self._table is not None else self._corner_cells()
+            grid[:, :n, :n] = dist.reshape(V, n, n)
+            table = np.ascontiguousarray(
+                grid.reshape(V, nt, tile, nt, tile).transpose(0, 1, 3, 2, 4)
+                .reshape(V, nt * nt, tile * tile))
+            del grid
+            tmin = np.ascontiguousarray(table.min(axis=2).T) if V else np.empty((nt * nt, 0))
+            free = np.zeros((pad, pad), dtype=bool)
+            free[:n, :n] = self.mask
+            free = free.reshape(nt, tile, nt, tile).transpose(0, 2, 1, 3)
+            c = self.centres[np.minimum(np.arange(pad), n - 1)]
+            cx = np.broadcast_to(c.reshape(1, nt, 1, tile), free.shape).reshape(nt * nt, -1)
+            cy = np.broadcast_to(c.reshape(nt, 1, tile, 1), free.shape).reshape(nt * nt, -1)
+            cells = np.ascontiguousarray(np.stack(
+                [cx, cy, np.where(free.reshape(nt * nt, -1), np.inf, 0.0)], axis=1))
+            x = np.where(free.reshape(nt * nt, -1), cx, np.nan)
+            y = np.where(free.reshape(nt * nt, -1), cy, np.nan)
+            box = np.full((nt * nt, 4), [np.inf, -np.inf, np.inf, -np.inf])
+            some = free.reshape(nt * nt, -1).any(axis=1)
+            box[some] = np.stack([np.nanmin(x[some], axis=1), np.nanmax(x[some], axis=1),
+                                  np.nanmin(y[some], axis=1), np.nanmax(y[some], axis=1)], axis=1)
+            self._tiles[tile] = np.ascontiguousarray(box), tmin, table, cells
+        return self._tiles[tile]
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(…,) bool: whether each (…, 2) point lies in free space (the boundary counts)."""
@@ -337,9 +348,27 @@ class FreeSpace:
         return out
 
 
-def _reflex(ring: np.ndarray, nudge: float) -> np.ndarray:
+def _free_centres(mask: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(K, 2) the free cell centres."""
+    iy, ix = np.nonzero(mask)
+    return np.stack([centres[ix], centres[iy]], axis=1)
+
+
+def _casts(edges: np.ndarray, targets: np.ndarray, side: float) -> np.ndarray:
+    """(E,) bool: whether some target lies beyond edge e's line (on its right, away from free
+    space), up to rounding; an edge that has none behind it hides nothing (the walls of a
+    convex area)."""
+    out = np.zeros(len(edges), dtype=bool)
+    for e, (cx, cy, dx, dy) in enumerate(edges):
+        beyond = (dy - cy) * (targets[:, 0] - cx) - (dx - cx) * (targets[:, 1] - cy)
+        out[e] = (beyond > -1e-9 * side * np.hypot(dx - cx, dy - cy)).any()
+    return out
+
+
+def _reflex(ring: np.ndarray, nudge: float) -> tuple[np.ndarray, np.ndarray]:
     """The reflex vertices of a ring with free space on its left, each moved ``nudge`` into free
-    space along the bisector of its edges' normals."""
+    space along the bisector of its edges' normals, and (K, 6) each one's corner and the ring's
+    vertices before and after it."""
     prev, nxt = np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0)
     d1 = ring - prev
     d2 = nxt - ring
@@ -349,7 +378,7 @@ def _reflex(ring: np.ndarray, nudge: float) -> np.ndarray:
     normal = np.stack([-d1[:, 1] - d2[:, 1], d1[:, 0] + d2[:, 0]], axis=1)
     normal /= np.hypot(*normal.T)[:, None]
     keep = turn < 0   # a right turn with free space on the left: a reflex corner of free space
-    return ring[keep] + nudge * normal[keep]
+    return ring[keep] + nudge * normal[keep], np.hstack([ring, prev, nxt])[keep]
 
 
 @functools.lru_cache(maxsize=32)
