@@ -22,7 +22,9 @@ Formats, told apart by what is on disk:
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
+from typing import Any
 
 from tocc_env.policy import Policy
 from tocc_env.scenario import Scenario
@@ -36,6 +38,23 @@ FORMATS = ("an SB3 .zip written by 'tocc train' (with its .json card beside it)"
 
 class ModelLoadError(RuntimeError):
     """A model file or its card is missing, corrupt, or does not fit the scenario."""
+
+
+def read_card(path: str | Path, fmt: str, made_by: str) -> dict[str, Any]:
+    """The JSON card beside a model file ``path`` (same stem), checked to be of format ``fmt``;
+    ``made_by`` names the command that writes such cards (for the message when it is missing)."""
+    path = Path(path)
+    card_path = path.with_suffix(".json")
+    try:
+        card = json.loads(card_path.read_text())
+    except FileNotFoundError:
+        raise ModelLoadError(f"model card {card_path} is missing (every model {path.suffix} needs "
+                             f"its .json card from `{made_by}`)") from None
+    except (OSError, ValueError) as exc:
+        raise ModelLoadError(f"model card {card_path} is unreadable: {exc}") from None
+    if not isinstance(card, dict) or card.get("format") != fmt:
+        raise ModelLoadError(f"{card_path} is not a {fmt} model card")
+    return card
 
 
 def is_checkpoint(name: str) -> bool:

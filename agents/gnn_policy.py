@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.checkpoints import ModelLoadError
+from agents.checkpoints import ModelLoadError, read_card
 from agents.gnn import CoverageGNN, neighbour_graph
 from agents.trained_policy import TrainedPolicy, check_control_period
 from tocc_env._io import atomic_write
@@ -88,15 +88,7 @@ def save_gnn(net: CoverageGNN, path: str | Path, *, action_repeat: int,
 def read_gnn(path: str | Path) -> tuple[CoverageGNN, dict[str, Any]]:
     """The network and card of ``<stem>.pt`` / ``<stem>.json``."""
     path = Path(path).with_suffix(".pt")
-    card_path = path.with_suffix(".json")
-    try:
-        card = json.loads(card_path.read_text())
-    except FileNotFoundError:
-        raise ModelLoadError(f"model card {card_path} is missing") from None
-    except (OSError, ValueError) as exc:
-        raise ModelLoadError(f"model card {card_path} is unreadable: {exc}") from None
-    if not isinstance(card, dict) or card.get("format") != GNN_FORMAT:
-        raise ModelLoadError(f"{card_path} is not a {GNN_FORMAT} model card")
+    card = read_card(path, GNN_FORMAT, "tocc imitate")
     try:
         weights = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 (torch raises anything from zipfile and pickle)
@@ -109,7 +101,7 @@ def read_gnn(path: str | Path) -> tuple[CoverageGNN, dict[str, Any]]:
                           greedy_radius=None if radius is None else float(radius))
         net.load_state_dict(weights)
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-        raise ModelLoadError(f"model {path} does not fit its card {card_path}: "
+        raise ModelLoadError(f"model {path} does not fit its card {path.with_suffix('.json')}: "
                              f"{type(exc).__name__}: {exc}") from None
     return net, card
 

@@ -110,8 +110,8 @@ def _net(config: dict[str, Any], weights: dict[str, Any] | None):
     return net
 
 
-def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray], float]:
-    """One DAgger episode: (observation blocks, the planner's actions there, mean H_t)."""
+def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """One DAgger episode: (observation blocks, the planner's actions there)."""
     import torch
 
     from agents.gnn_policy import GNNPolicy
@@ -131,7 +131,7 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray], float]:
     expert.reset()
     if learner is not None:
         learner.reset()
-    blocks, labels, costs = [], [], []
+    blocks, labels = [], []
     actions: dict[str, np.ndarray] = {}
     for step in range(env.scenario.max_steps):
         if step % cfg["repeat"] == 0:
@@ -145,10 +145,9 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray], float]:
                 mine = learner.act(block)
                 actions = {a: mine[i] for i, a in enumerate(env.agents)}
         obs, _, _, trunc, _ = env.step(actions)
-        costs.append(env.sim.time_cost)
         if not env.agents or all(trunc.values()):
             break
-    return blocks, labels, float(np.mean(costs))
+    return blocks, labels
 
 
 def _config(args: argparse.Namespace) -> dict[str, Any]:
@@ -207,7 +206,7 @@ def fit(net: Any, data: Decisions, *, epochs: int, batch: int, lr: float, seed: 
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     rng = np.random.default_rng(seed)
     net.train()
-    loss_sum = 0.0
+    loss_sum = 0.0   # the last epoch's mean, 0 for an empty data set
     for _ in range(epochs):
         order = rng.permutation(len(data))
         loss_sum, count = 0.0, 0
@@ -224,7 +223,7 @@ def fit(net: Any, data: Decisions, *, epochs: int, batch: int, lr: float, seed: 
     return loss_sum
 
 
-def _score(item: tuple[str, int, dict[str, Any] | None, dict[str, Any]]) -> float:
+def _score(item: tuple[int, dict[str, Any] | None, dict[str, Any]]) -> float:
     """Episode-mean H_t of greedy (no weights) or the learner on a paper start."""
     import torch
 
@@ -233,7 +232,7 @@ def _score(item: tuple[str, int, dict[str, Any] | None, dict[str, Any]]) -> floa
     from tocc_env.parallel_env import TOCCParallelEnv
     from tocc_env.rollout import run_episode
     torch.set_num_threads(1)
-    _, start, weights, cfg = item
+    start, weights, cfg = item
     env = TOCCParallelEnv("paper", n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
     policy = (make_policy("greedy", env.scenario) if weights is None else
               GNNPolicy(_net(cfg, weights), env.scenario, action_repeat=cfg["repeat"]))
@@ -284,8 +283,7 @@ def run(args: argparse.Namespace) -> int:
         each = pool.map if pool is not None else map
         starts = VALIDATION_STARTS[:args.validation_starts]
         if progress["greedy"] is None:
-            progress["greedy"] = list(each(_score, [("greedy", s, None, cfg)
-                                                        for s in starts]))
+            progress["greedy"] = list(each(_score, [(s, None, cfg) for s in starts]))
         for k in range(done, args.iterations):
             t0 = time.perf_counter()
             beta = 0.5 ** k
@@ -297,10 +295,8 @@ def run(args: argparse.Namespace) -> int:
                                               args.paper_fraction, args.horizon)
                 jobs.append(Job(world, start, beta, weights, cfg, rng_seed=index))
             first = len(data)
-            teacher_costs = []
-            for blocks, labels, cost in each(rollout, jobs):
+            for blocks, labels in each(rollout, jobs):
                 data.add(blocks, labels, net.layout)
-                teacher_costs.append(cost)
                 bar.update()
             data.save(out / "data" / f"iter_{k}.npz", first)
             if k == 0:
@@ -308,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
             loss = fit(net, data, epochs=args.epochs, batch=args.batch, lr=args.lr,
                        seed=args.seed + k)
             weights = {n: t.clone() for n, t in net.state_dict().items()}
-            scores = list(each(_score, [("gnn", s, weights, cfg) for s in starts]))
+            scores = list(each(_score, [(s, weights, cfg) for s in starts]))
             ratio = float(np.sum(scores) / np.sum(progress["greedy"])) if starts else None
             record = {"iteration": k, "beta": beta, "decisions": len(data),
                       "loss": loss, "validation": scores, "x_greedy": ratio,

@@ -10,13 +10,13 @@ and unpickling a file runs whatever code its author put in it. Needs the ``rl`` 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from stable_baselines3 import PPO, SAC
 
+from agents import checkpoints
 from agents.checkpoints import ModelLoadError
 from agents.trained_policy import TrainedPolicy, check_control_period
 from tocc_env.observation import ObservationLayout
@@ -90,17 +90,7 @@ def normalization_card(vec_normalize: Any) -> dict[str, Any] | None:
 
 def read_card(path: str | Path) -> dict[str, Any]:
     """The JSON card beside a model ``.zip`` (same stem), checked for its format."""
-    card_path = Path(path).with_suffix(".json")
-    try:
-        card = json.loads(card_path.read_text())
-    except FileNotFoundError:
-        raise ModelLoadError(f"model card {card_path} is missing (every model .zip needs its "
-                             f".json card from `tocc train`)") from None
-    except (OSError, ValueError) as exc:
-        raise ModelLoadError(f"model card {card_path} is unreadable: {exc}") from None
-    if not isinstance(card, dict) or card.get("format") != CARD_FORMAT:
-        raise ModelLoadError(f"{card_path} is not a {CARD_FORMAT} model card")
-    return card
+    return checkpoints.read_card(Path(path).with_suffix(".zip"), CARD_FORMAT, "tocc train")
 
 
 def load_policy(name_or_path: str | Path, scenario: str | Scenario = "paper", *,
