@@ -46,7 +46,7 @@ from tocc_env.partition import (
     _message,
 )
 
-__all__ = ["descent_points", "geodesic_partition"]
+__all__ = ["cell_stats", "descent_points", "geodesic_partition", "kernel_arguments"]
 
 # Robots nearer a corner than this (a fraction of the side) may bend their paths there whatever
 # the angle (see _wraps).
@@ -530,18 +530,33 @@ def geodesic_partition(positions: np.ndarray, speeds: np.ndarray, density: np.nd
         raise ValueError(f"density has {n}² cells but the free space's grid has "
                          f"{free.resolution}²")
     labels = np.empty((n, n), dtype=np.int32)
-    box, tmin, table, cells = free.tiles(_TILE)
     code, sums, centroid, adj, pairs, gradient = _partition(
-        pos, spd, dens, cells, table, box, tmin, free.casts, free.edges, free.vertices,
-        free.corners, _NEAR * free.side, act, bool(marginal), bool(mean_time), labels, h * h)
+        pos, spd, dens, *kernel_arguments(free), act, bool(marginal), bool(mean_time), labels,
+        h * h)
+    return cell_stats(code, sums, centroid, adj, pairs, gradient, labels, act, marginal,
+                      mean_time)
+
+
+def kernel_arguments(free: FreeSpace) -> tuple:
+    """What the compiled kernel reads of a world, between ψ and ``active``: for a compiled
+    caller that runs the kernel itself (:class:`~tocc_env.simulation.CoverageSim`)."""
+    box, tmin, table, cells = free.tiles(_TILE)
+    return (cells, table, box, tmin, free.casts, free.edges, free.vertices, free.corners,
+            _NEAR * free.side)
+
+
+def cell_stats(code: int, sums: np.ndarray, centroid: np.ndarray, adj: np.ndarray,
+               pairs: np.ndarray, gradient: np.ndarray, labels: np.ndarray, act: np.ndarray,
+               marginal: bool, mean_time: bool) -> CellStats:
+    """The kernel's outputs as :class:`~tocc_env.partition.CellStats`, or its error."""
     if code:
         raise ValueError(_message(code))
     marg = None
     if marginal:
         marg = sums[4]
-        covering = np.flatnonzero(act) if act.size else np.arange(len(pos))
+        covering = np.flatnonzero(act) if act.size else np.arange(len(centroid))
         if covering.size == 1:   # H_t without the sole robot is infinite, as partition() says
-            marg = np.zeros(len(pos))
+            marg = np.zeros(len(centroid))
             marg[covering[0]] = np.inf
     return CellStats(sums[0], centroid, sums[3], pairs, adj, labels, marg,
                      sums[5] if mean_time else None, gradient)
@@ -552,7 +567,16 @@ def descent_points(stats: CellStats, positions: np.ndarray, speeds: np.ndarray) 
     gradient puts in the centroid's place, so ``(2/v_i²) M_i (p_i − D_i) = ∂H_t/∂p_i``. It is
     the centroid where the whole cell is in sight; a controller that moves toward it descends
     H_t around obstacles. A robot's own position where its cell holds no risk."""
-    mass = stats.mass
-    scale = np.divide(np.square(np.asarray(speeds, dtype=float)), 2.0 * mass,
-                      out=np.zeros_like(mass), where=mass > 0)
-    return np.asarray(positions, dtype=float) - scale[:, None] * stats.gradient
+    out = np.empty((len(stats.mass), 2))
+    _descent(np.ascontiguousarray(positions, dtype=float),
+             np.ascontiguousarray(speeds, dtype=float), stats.mass, stats.gradient, out)
+    return out
+
+
+@njit(cache=True)
+def _descent(positions, speeds, mass, gradient, out):
+    for i in range(positions.shape[0]):
+        m = mass[i]
+        scale = speeds[i] * speeds[i] / (2.0 * m) if m > 0 else 0.0
+        for k in range(2):
+            out[i, k] = positions[i, k] - scale * gradient[i, k]

@@ -78,22 +78,17 @@ class WaypointPath:
         pts = tuple(point(p, f"waypoint {k}") for k, p in enumerate(self.waypoints))
         object.__setattr__(self, "waypoints", pts)
         object.__setattr__(self, "speed", positive_float(self.speed, "waypoint path speed"))
-        if self._perimeter() == 0.0:
+        # The legs and the perimeter, once: position() runs for every object at every step.
+        legs = tuple((a, b, math.hypot(b[0] - a[0], b[1] - a[1]))
+                     for a, b in zip(pts, pts[1:] + pts[:1]))
+        object.__setattr__(self, "_legs", legs)
+        object.__setattr__(self, "_perimeter", sum(length for _, _, length in legs))
+        if self._perimeter == 0.0:
             raise ValueError("waypoint path waypoints are all the same point")
 
-    def _legs(self) -> list[tuple[tuple[float, float], tuple[float, float], float]]:
-        pts = self.waypoints
-        legs = []
-        for a, b in zip(pts, pts[1:] + pts[:1]):
-            legs.append((a, b, math.hypot(b[0] - a[0], b[1] - a[1])))
-        return legs
-
-    def _perimeter(self) -> float:
-        return sum(length for _, _, length in self._legs())
-
     def position(self, t: float, side: float) -> tuple[float, float]:
-        s = (self.speed * t) % self._perimeter()
-        for a, b, length in self._legs():
+        s = (self.speed * t) % self._perimeter
+        for a, b, length in self._legs:
             if s <= length and length > 0.0:
                 f = s / length
                 return a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])

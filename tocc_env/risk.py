@@ -314,6 +314,14 @@ class RiskField:
         then applies :meth:`apply_layers` (or calls :meth:`grid`)."""
         return self.axis, self.centers(t), self._amplitudes, self._inv_two_sigma2, self.base_risk
 
+    def layer_arguments(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`apply_layers`'s two layers for a compiled caller that applies them itself:
+        the static layer to add and the free-space mask (1.0 / 0.0) to multiply by, each
+        (n, n), or (0, 0) where the field has none."""
+        none = np.empty((0, 0))
+        return (none if self.static is None else self.static,
+                none if self._keep is None else self._keep)
+
     def apply_layers(self, out: np.ndarray) -> np.ndarray:
         """Turn the grid of φ + objects in ``out`` (n, n) into ψ in place: add the static
         layer, then zero the cells outside free space. A no-op without layers."""

@@ -20,7 +20,7 @@ from numba import njit
 
 from tocc_env._validation import positive_float
 from tocc_env.dynamics import _advance
-from tocc_env.geodesic import descent_points, geodesic_partition
+from tocc_env.geodesic import _descent, _partition, cell_stats, kernel_arguments
 from tocc_env.incidents import Accident, IncidentManager
 from tocc_env.observation import ObservationLayout, _fill
 from tocc_env.partition import (
@@ -90,6 +90,38 @@ def _refresh(axis, centers, amplitudes, inv_two_sigma2, base, density, positions
         _fill(obs, positions, speeds, side, elapsed, cen, prev, period, sums[0], sums[1], adj,
               dispatched, k)
     return code, sums, cen, adj, pairs, time_cost, rms
+
+
+# Not cached, as _refresh.
+@njit
+def _refresh_world(axis, centers, amplitudes, inv_two_sigma2, base, static, keep, density,
+                   positions, speeds, cells, table, box, tmin, casts, edges, verts, corners, near,
+                   active, do_marg, off, labels, dA, descent, obs, side, elapsed, prev, period,
+                   dispatched, k):
+    """:func:`_refresh` for a world with obstacles: ψ with its layers (as
+    :meth:`~tocc_env.risk.RiskField.grid`: φ and objects, plus the static layer, times the
+    free-space mask), the geodesic kernel (:func:`~tocc_env.geodesic.geodesic_partition`'s),
+    the descent points into ``descent``, H_t and the fixed observation entries. ``static`` and
+    ``keep`` are empty where the field has no such layer; ``off`` is False (see _refresh)."""
+    _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, density)
+    n = density.shape[0]
+    if static.size:
+        for iy in range(n):
+            for ix in range(n):
+                density[iy, ix] += static[iy, ix]
+    if keep.size:
+        for iy in range(n):
+            for ix in range(n):
+                density[iy, ix] *= keep[iy, ix]
+    code, sums, cen, adj, pairs, gradient = _partition(
+        positions, speeds, density, cells, table, box, tmin, casts, edges, verts, corners, near,
+        active, do_marg, off, labels, dA)
+    time_cost, rms = _team_summary(sums[3], sums[0])
+    if code == 0:
+        _descent(positions, speeds, sums[0], gradient, descent)
+        _fill(obs, positions, speeds, side, elapsed, descent, prev, period, sums[0], sums[3], adj,
+              dispatched, k)
+    return code, sums, cen, adj, pairs, gradient, time_cost, rms
 
 
 class CoverageSim:
@@ -245,18 +277,30 @@ class CoverageSim:
         """:meth:`_update`'s ψ, partition, H_t and fixed observation entries in a world with
         obstacles or a static risk layer: ψ from the :class:`~tocc_env.risk.RiskField` (zero
         outside free space), the geodesic partition where obstacles bend the paths, and the
-        descent points (:func:`~tocc_env.geodesic.descent_points`) as the observed centroids."""
+        descent points (:func:`~tocc_env.geodesic.descent_points`) as the observed centroids;
+        with obstacles in one compiled call (``_refresh_world``)."""
         sc, layout = self.scenario, self.layout
-        sc.risk.grid(self.time, out=self.density)
         if sc.geodesic:
-            self.stats = geodesic_partition(self.positions, self._speeds, self.density,
-                                            sc.free_space, active=active, marginal=marginal)
-        else:
-            self.stats = partition(self.positions, self._speeds, self.density, sc.side,
-                                   active=active, marginal=marginal)
+            risk, free = sc.risk, sc.free_space
+            act = _ALL_ACTIVE if active is None else active
+            labels = np.empty(self.density.shape, dtype=np.int32)
+            self._descent = np.empty((self.n, 2))
+            h = sc.side / sc.resolution
+            code, sums, cen, adj, pairs, gradient, self.time_cost, self.rms_response_time = \
+                _refresh_world(*risk.grid_arguments(self.time), *risk.layer_arguments(),
+                               self.density, self.positions, self._speeds,
+                               *kernel_arguments(free), act, marginal, False, labels, h * h,
+                               self._descent, obs, sc.side, self.time / sc.horizon,
+                               self._prev_centroids, sc.step_period, self.dispatched,
+                               layout.n_neighbors)
+            self.stats = cell_stats(code, sums, cen, adj, pairs, gradient, labels, act,
+                                    marginal, False)
+            return
+        sc.risk.grid(self.time, out=self.density)
+        self.stats = partition(self.positions, self._speeds, self.density, sc.side,
+                               active=active, marginal=marginal)
         st = self.stats
-        self._descent = (None if st.gradient is None
-                         else descent_points(st, self.positions, self._speeds))
+        self._descent = None
         self.time_cost, self.rms_response_time = _team_summary(st.cost, st.mass)
         _fill(obs, self.positions, self._speeds, sc.side, self.time / sc.horizon,
               self.observed_centroids, self._prev_centroids, sc.step_period, st.mass, st.cost,
