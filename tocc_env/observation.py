@@ -59,6 +59,52 @@ def _fill(obs, positions, speeds, side, elapsed, centroids, prev, period, mass, 
 
 
 @njit(cache=True)
+def _risk_maps(positions, side, density, m, out):
+    """ObservationLayout.maps for B worlds: (B, N, 2) positions, (B, n, n) ψ into (B, N, M²)."""
+    res = density.shape[-1]
+    table = np.zeros((res + 1, res + 1))
+    cum = np.empty((m + 1, m + 1))
+    k = np.empty((2, m + 1), dtype=np.int64)
+    f = np.empty((2, m + 1))
+    area = (2.0 * res / m) ** 2
+    for b in range(positions.shape[0]):
+        grid = density[b]
+        # Summed-area table S[iy, ix] = ∫ ψ over [0, ix·h] × [0, iy·h], in grid-cell units:
+        # running sums along each row, then down each column, as numpy's cumsum adds.
+        for iy in range(res):
+            acc = 0.0
+            for ix in range(res):
+                acc += grid[iy, ix]
+                table[iy + 1, ix + 1] = acc
+        for iy in range(1, res):
+            for ix in range(1, res + 1):
+                table[iy + 1, ix] += table[iy, ix]
+        top = grid.max()
+        for i in range(positions.shape[1]):
+            # Block edges of the egocentric window of side 2·side, in grid units, clipped to Q
+            # (ψ is zero outside it).
+            for a in range(2):
+                centre = positions[b, i, a] / side * res
+                for j in range(m + 1):
+                    u = min(max(centre + (j / m * 2.0 - 1.0) * res, 0.0), float(res))
+                    k[a, j] = min(int(u), res - 1)
+                    f[a, j] = u - k[a, j]
+            # The integral of a piecewise-constant ψ is bilinear inside each cell: exact.
+            for r in range(m + 1):
+                iy, fy = k[1, r], f[1, r]
+                for c in range(m + 1):
+                    ix, fx = k[0, c], f[0, c]
+                    cum[r, c] = ((1 - fy) * ((1 - fx) * table[iy, ix] + fx * table[iy, ix + 1])
+                                 + fy * ((1 - fx) * table[iy + 1, ix]
+                                         + fx * table[iy + 1, ix + 1]))
+            for r in range(m):
+                for c in range(m):
+                    block = cum[r + 1, c + 1] - cum[r, c + 1] - cum[r + 1, c] + cum[r, c]
+                    block = max(block, 0.0)   # ψ ≥ 0: what is below is the differences' rounding
+                    out[b, i, r * m + c] = block / area / top if top > 0 else 0.0
+
+
+@njit(cache=True)
 def _fill_batch(obs, positions, speeds, side, elapsed, centroids, prev, period, mass, cost,
                 adjacency, dispatched, k):
     # B teams in one call: the per-call dispatch, not the arithmetic, is what a Python loop costs.
@@ -281,34 +327,14 @@ class ObservationLayout:
     def maps(self, positions: np.ndarray, side: float, density: np.ndarray) -> np.ndarray:
         """The ``risk_map`` entries: (…, N, M²) float32 from positions (…, N, 2) and ψ (…, n, n);
         a leading world axis is allowed on both."""
-        res = density.shape[-1]
-        m = self.risk_map
-        lead, n = positions.shape[:-2], positions.shape[-2]
-        # Summed-area table S[iy, ix] = ∫ ψ over [0, ix·h] × [0, iy·h], in grid-cell units.
-        table = np.zeros(lead + (res + 1, res + 1))
-        table[..., 1:, 1:] = density.cumsum(-1).cumsum(-2)
-        # Block edges of the window, in grid units, clipped to Q (ψ is zero outside it).
-        edges = (np.arange(m + 1) / m * 2.0 - 1.0) * res
-        u = (positions / side * res)[..., None] + edges                  # (…, N, 2, M+1)
-        u = u.clip(0.0, res)
-        k = np.minimum(u.astype(int), res - 1)
-        f = u - k
-        ix, fx = k[..., 0, None, :], f[..., 0, None, :]                  # columns (…, N, 1, M+1)
-        iy, fy = k[..., 1, :, None], f[..., 1, :, None]                  # rows (…, N, M+1, 1)
-        flat = table.reshape(lead + (1, (res + 1) ** 2))
-        def at(r: np.ndarray, c: np.ndarray) -> np.ndarray:
-            idx = np.broadcast_to(r * (res + 1) + c, lead + (n, m + 1, m + 1))
-            return np.take_along_axis(flat, idx.reshape(lead + (n, -1)), axis=-1
-                                      ).reshape(idx.shape)
-        # The integral of a piecewise-constant ψ is bilinear inside each cell: exact.
-        cum = ((1 - fy) * ((1 - fx) * at(iy, ix) + fx * at(iy, ix + 1))
-               + fy * ((1 - fx) * at(iy + 1, ix) + fx * at(iy + 1, ix + 1)))
-        blocks = cum[..., 1:, 1:] - cum[..., :-1, 1:] - cum[..., 1:, :-1] + cum[..., :-1, :-1]
-        blocks = np.maximum(blocks, 0.0)   # ψ ≥ 0: what is below is the differences' rounding
-        area = (2.0 * res / m) ** 2
-        top = density.max(axis=(-2, -1))[..., None, None, None]
-        values = np.divide(blocks / area, top, out=np.zeros(blocks.shape), where=top > 0)
-        return values.reshape(lead + (n, m * m)).astype(np.float32)
+        pos = np.asarray(positions, dtype=float)
+        dens = np.asarray(density, dtype=float)
+        lead, n, res = pos.shape[:-2], pos.shape[-2], dens.shape[-1]
+        out = np.empty(lead + (n, self.risk_map ** 2), dtype=np.float32)
+        _risk_maps(np.ascontiguousarray(pos.reshape(-1, n, 2)), float(side),
+                   np.ascontiguousarray(dens.reshape(-1, res, res)), self.risk_map,
+                   out.reshape(-1, n, self.risk_map ** 2))
+        return out
 
     def unpack(self, obs: np.ndarray, *, side: float, speeds: np.ndarray, horizon: float
                ) -> dict[str, np.ndarray]:
