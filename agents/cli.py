@@ -15,6 +15,7 @@ COMMANDS = {
     "train": ("agents.train", "train an RL agent (PPO by default) with checkpoints and resume"),
     "benchmark": ("agents.benchmark", "benchmark every policy on the paper's and held-out scenarios"),
     "imitate": ("agents.imitation", "DAgger from the planner into the GNN agent (any team size)"),
+    "finetune": ("agents.finetune", "evolution strategies on the team reward, from a GNN model"),
     "train-rllib": ("agents.rllib_train", "distributed PPO with RLlib (Ray; the 'distributed' extra)"),
     "docs-figures": ("agents.docs_figures", "make the documentation site's figures (docs/figures)"),
 }

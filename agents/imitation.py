@@ -26,6 +26,7 @@ import contextlib
 import json
 import multiprocessing
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -223,8 +224,10 @@ def fit(net: Any, data: Decisions, *, epochs: int, batch: int, lr: float, seed: 
     return loss_sum
 
 
-def _score(item: tuple[int, dict[str, Any] | None, dict[str, Any]]) -> float:
-    """Episode-mean H_t of greedy (no weights) or the learner on a paper start."""
+def episode_cost(world: Scenario | str, start: int, weights: dict[str, Any] | None,
+                 config: dict[str, Any]) -> float:
+    """Episode-mean H_t from ``start`` in ``world`` of greedy (``weights`` None) or of the network
+    of ``config`` (see ``_config``) with these weights."""
     import torch
 
     from agents.gnn_policy import GNNPolicy
@@ -232,18 +235,35 @@ def _score(item: tuple[int, dict[str, Any] | None, dict[str, Any]]) -> float:
     from tocc_env.parallel_env import TOCCParallelEnv
     from tocc_env.rollout import run_episode
     torch.set_num_threads(1)
-    start, weights, cfg = item
-    env = TOCCParallelEnv("paper", n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
+    env = TOCCParallelEnv(world, n_neighbors=config["neighbors"], risk_map=config["risk_map"])
     policy = (make_policy("greedy", env.scenario) if weights is None else
-              GNNPolicy(_net(cfg, weights), env.scenario, action_repeat=cfg["repeat"]))
+              GNNPolicy(_net(config, weights), env.scenario, action_repeat=config["repeat"]))
     return run_episode(env, policy, seed=start).mean_time_cost
+
+
+def _score(item: tuple[int, dict[str, Any] | None, dict[str, Any]]) -> float:
+    """Episode-mean H_t of greedy (no weights) or the learner on a paper start."""
+    start, weights, cfg = item
+    return episode_cost("paper", start, weights, cfg)
+
+
+@contextlib.contextmanager
+def parallel_map(workers: int) -> Iterator[Callable[..., Iterator[Any]]]:
+    """A ``map`` over ``workers`` spawned processes (the builtin ``map`` for one or fewer)."""
+    if workers <= 1:
+        yield map
+        return
+    from agents.benchmark_run import init_worker
+    # spawn, not fork: numba's and torch's thread pools are not fork-safe.
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=init_worker) as pool:
+        yield pool.map
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from agents.benchmark_run import init_worker
     from agents.gnn_policy import read_gnn, save_gnn
     out: Path = args.out
     progress_path = out / "progress.json"
@@ -275,12 +295,7 @@ def run(args: argparse.Namespace) -> int:
     start_wall = time.perf_counter() - sum(it["wall_s"] for it in progress["iterations"])
     bar = tqdm(total=args.iterations * args.episodes, initial=done * args.episodes,
                desc="imitate", unit="episode", disable=args.no_progress)
-    with contextlib.ExitStack() as stack:
-        # spawn, not fork: numba's and torch's thread pools are not fork-safe.
-        pool = stack.enter_context(ProcessPoolExecutor(
-            args.workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=init_worker)) if args.workers > 1 else None
-        each = pool.map if pool is not None else map
+    with parallel_map(args.workers) as each:
         starts = VALIDATION_STARTS[:args.validation_starts]
         if progress["greedy"] is None:
             progress["greedy"] = list(each(_score, [(s, None, cfg) for s in starts]))
