@@ -174,19 +174,30 @@ def _start(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numba
+    import torch
+    # This process runs episodes too (--workers 1): one thread for numba and torch, as a worker
+    # has, and the caller's settings back afterwards (tests and scripts go on in this process).
+    threads = numba.get_num_threads(), torch.get_num_threads()
+    numba.set_num_threads(1)
+    torch.set_num_threads(1)
+    try:
+        return _run(args)
+    finally:
+        numba.set_num_threads(threads[0])
+        torch.set_num_threads(threads[1])
+
+
+def _run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from agents.benchmark_run import init_worker
     from agents.checkpoints import ModelLoadError
     from agents.gnn_policy import read_gnn, save_gnn
     progress = _start(args)
     _check(args)
     if not args.init.is_file():
         raise SystemExit(f"tocc finetune --init: {args.init} does not exist")
-    # This process runs episodes too (--workers 1): one thread for numba and torch, as a worker.
-    init_worker()
-    torch.set_num_threads(1)
     try:
         net, init_card = read_gnn(args.init)
     except ModelLoadError as exc:
