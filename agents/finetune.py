@@ -42,7 +42,13 @@ from typing import Any
 
 import numpy as np
 
-from agents.imitation import VALIDATION_STARTS, episode_cost, parallel_map, training_world
+from agents.imitation import (
+    DEFAULT_VALIDATION_STARTS,
+    VALIDATION_STARTS,
+    episode_cost,
+    parallel_map,
+    training_world,
+)
 from tocc_env._io import atomic_write
 from tocc_env.scenario import Scenario
 
@@ -75,9 +81,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="share of the pool on the paper's scenario (random starts)")
     p.add_argument("--horizon", type=float, default=30.0, help="s per training episode")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--validation-starts", type=int, default=len(VALIDATION_STARTS),
-                   choices=range(len(VALIDATION_STARTS) + 1),
-                   help="paper starts 2000, 2001, … to validate on")
+    p.add_argument("--validation-starts", type=int, default=DEFAULT_VALIDATION_STARTS,
+                   choices=range(len(VALIDATION_STARTS) + 1), metavar="K",
+                   help=f"paper starts 2000, 2001, … to validate on, 0–{len(VALIDATION_STARTS)} "
+                   f"(default {DEFAULT_VALIDATION_STARTS})")
     p.add_argument("--validation-worlds", type=int, default=2,
                    help="randomized training-family worlds to validate on (not in the pool)")
     p.add_argument("--validation-horizon", type=float, default=60.0,

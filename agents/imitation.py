@@ -37,7 +37,10 @@ import numpy as np
 from tocc_env._io import atomic_write
 from tocc_env.scenario import Scenario
 
-VALIDATION_STARTS = (2000, 2001, 2002)
+# Paper starts for validation, disjoint from the benchmark's held-out starts (1000–1019) and
+# from training (≥ 100000); the commands score the first 3 unless told more.
+VALIDATION_STARTS = tuple(range(2000, 2020))
+DEFAULT_VALIDATION_STARTS = 3
 _TRAIN_SEED_BASE = 100_000
 _TRAIN_SIDE = 100.0   # m: the side of every training world (the paper's and the randomized)
 
@@ -67,10 +70,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads for the fitting")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--validation-starts", type=int, default=len(VALIDATION_STARTS),
-                   choices=range(len(VALIDATION_STARTS) + 1),
-                   help="paper starts 2000, 2001, … to score each iteration on (0: none, and "
-                   "no best.pt)")
+    p.add_argument("--validation-starts", type=int, default=DEFAULT_VALIDATION_STARTS,
+                   choices=range(len(VALIDATION_STARTS) + 1), metavar="K",
+                   help=f"paper starts 2000, 2001, … to score each iteration on, 0–"
+                   f"{len(VALIDATION_STARTS)} (0: none, and no best.pt; default "
+                   f"{DEFAULT_VALIDATION_STARTS})")
     p.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
