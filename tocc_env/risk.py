@@ -93,6 +93,22 @@ def _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, out):
                 row[ix] += a * gx[m - 1, ix]
 
 
+@njit(cache=True)
+def _apply_layers(out, static, keep):
+    """ψ's static layers on a grid of φ + objects, in place: ``out += static``, then
+    ``out *= keep`` (the free-space mask); either may be empty (0, 0), a layer the field has
+    not. :meth:`RiskField.apply_layers` and the compiled env step both apply them here."""
+    n = out.shape[0]
+    if static.size:
+        for iy in range(n):
+            for ix in range(n):
+                out[iy, ix] += static[iy, ix]
+    if keep.size:
+        for iy in range(n):
+            for ix in range(n):
+                out[iy, ix] *= keep[iy, ix]
+
+
 @njit(cache=True, parallel=True)
 def _separable_grids(axis, centers, amplitudes, inv_two_sigma2, counts, bases, out):
     for b in prange(out.shape[0]):
@@ -325,10 +341,8 @@ class RiskField:
     def apply_layers(self, out: np.ndarray) -> np.ndarray:
         """Turn the grid of φ + objects in ``out`` (n, n) into ψ in place: add the static
         layer, then zero the cells outside free space. A no-op without layers."""
-        if self.static is not None:
-            np.add(out, self.static, out=out)
-        if self._keep is not None:
-            np.multiply(out, self._keep, out=out)
+        if self.layered:
+            _apply_layers(out, *self.layer_arguments())
         return out
 
     def at(self, points: np.ndarray, t: float) -> np.ndarray:

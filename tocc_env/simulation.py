@@ -33,7 +33,7 @@ from tocc_env.partition import (
     _uses_parallel,
     partition,
 )
-from tocc_env.risk import _separable_grid
+from tocc_env.risk import _apply_layers, _separable_grid
 from tocc_env.robots import RobotTeam, needs_team
 from tocc_env.safety import separation
 from tocc_env.scenario import Scenario
@@ -104,15 +104,7 @@ def _refresh_world(axis, centers, amplitudes, inv_two_sigma2, base, static, keep
     the descent points into ``descent``, H_t and the fixed observation entries. ``static`` and
     ``keep`` are empty where the field has no such layer; ``off`` is False (see _refresh)."""
     _separable_grid(axis, centers, amplitudes, inv_two_sigma2, base, density)
-    n = density.shape[0]
-    if static.size:
-        for iy in range(n):
-            for ix in range(n):
-                density[iy, ix] += static[iy, ix]
-    if keep.size:
-        for iy in range(n):
-            for ix in range(n):
-                density[iy, ix] *= keep[iy, ix]
+    _apply_layers(density, static, keep)
     code, sums, cen, adj, pairs, gradient = _partition(
         positions, speeds, density, cells, table, box, tmin, casts, edges, verts, corners, near,
         active, do_marg, off, labels, dA)
