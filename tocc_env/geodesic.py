@@ -78,7 +78,7 @@ def _wraps(px, py, vx, vy, corner, near):
     return not ((s0 < -1e-3 and s1 > 1e-3) or (s0 > 1e-3 and s1 < -1e-3))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow, legs):
     """Per active robot i: ``shadow[i, :nshadow[i]]`` the edges it faces from their free side,
     each as three half-planes ``(a, b, c)`` in q (beyond the edge: ``c + b·qy + a·qx > 0``;
@@ -175,6 +175,20 @@ def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, ver
     bound = np.empty(N)
     tried = np.empty(N, dtype=np.int64)
     partial = np.empty(E, dtype=np.int64)
+    _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_mt, labels,
+           sums, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial)
+
+
+# Without the runtime's reference counts: the sweep allocates nothing, and a count per view and
+# inlined call (two atomic calls into the runtime each) would cost a sixth of the kernel.
+@njit(cache=True, _nrt=False)
+def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_mt, labels,
+           sums, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial):
+    """:func:`_core`'s pass over the tiles, with its scratch."""
+    N = positions.shape[0]
+    n = density.shape[0]
+    T = _TILE
+    nt = (n + T - 1) // T
     for t in range(nt * nt):
         y_lo = (t // nt) * T
         x_lo = (t % nt) * T
@@ -272,11 +286,15 @@ def _bound(f):
 
 @njit(cache=True, inline="always")
 def _worst(times):
-    """The largest of ``times``."""
-    worst = 0.0
-    for c in range(times.size):
-        worst = max(worst, times[c])
-    return worst
+    """The largest of a tile's ``times`` (≥ 0, never NaN), in four lanes: LLVM keeps a single
+    running maximum scalar, as it must for a sum."""
+    a0 = a1 = a2 = a3 = 0.0
+    for c in range(0, _TILE * _TILE, 4):
+        a0 = max(a0, times[c])
+        a1 = max(a1, times[c + 1])
+        a2 = max(a2, times[c + 2])
+        a3 = max(a3, times[c + 3])
+    return max(max(a0, a1), max(a2, a3))
 
 
 @njit(cache=True, inline="always")
@@ -341,7 +359,10 @@ def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, table, tmin, x0, 
             x, y = xs[c], ys[c]
             inside = (((c0 + b0 * y) + a0 * x > 0.0) & ((c1 + b1 * y) + a1 * x >= 0.0)
                       & ((c2 + b2 * y) + a2 * x >= 0.0))
-            h[c] = 1.0 if inside else h[c]
+            # An OR of 0/1 in arithmetic: a select of the old value would compile to a masked
+            # store, several times slower on AMD cores.
+            hc, hit = h[c], 1.0 if inside else 0.0
+            h[c] = hc + hit - hc * hit
     v = cand[slot, 0] if m else 0
     lv = legs[i, v] if m else np.inf
     tv = table[v, t] if m else xs   # no way round: the cells in shadow are out of reach
@@ -365,12 +386,16 @@ def _round(i, slot, t, px, py, wi, do_marg, legs, table, f, per, rank, cand, nv,
     cut = f[_SECOND] if do_marg else f[_BEST]
     least = rank[slot, 0] * rank[slot, 0] * wi
     for c in range(_TILE * _TILE):
-        dx, dy = xs[c] - px, ys[c] - py
-        open_ = (h[c] > 0.0) & (cut[c] > max(least, (dx * dx + dy * dy) * wi))
-        best[c] = cut[c] if open_ else 0.0   # a time² to beat; 0: none
+        dx, dy, cc = xs[c] - px, ys[c] - py, cut[c]
+        open_ = (h[c] > 0.0) & (cc > max(least, (dx * dx + dy * dy) * wi))
+        best[c] = cc if open_ else 0.0   # a time² to beat; 0: none
         t2[c] = -1.0                         # the corner that beats it
     top = _worst(best)
     tried = 0
+    # A select of an array's old value would compile to a masked store, several times slower on
+    # AMD cores: the times to beat go back and forth between two rows (f[_UB] is free once
+    # every robot's bounds are in), and the corner numbers, small integers, blend exactly.
+    other = f[_UB]
     while tried < nv and rank[slot, tried] * rank[slot, tried] * wi < top:
         v = cand[slot, tried]
         lv, tv, fv = legs[i, v], table[v, t], float(v)
@@ -378,8 +403,9 @@ def _round(i, slot, t, px, py, wi, do_marg, legs, table, f, per, rank, cand, nv,
             dv = lv + tv[c]
             tc, bc, uc = dv * dv * wi, best[c], t2[c]
             take = tc < bc
-            best[c] = tc if take else bc
-            t2[c] = fv if take else uc
+            other[c] = tc if take else bc
+            t2[c] = uc + (fv - uc) * (1.0 if take else 0.0)
+        best, other = other, best
         top = _worst(best)
         tried += 1
     if tried == 0:
@@ -392,19 +418,21 @@ def _round(i, slot, t, px, py, wi, do_marg, legs, table, f, per, rank, cand, nv,
         ux = (px - verts[v, 0]) / lv if lv > 0.0 else 0.0
         uy = (py - verts[v, 1]) / lv if lv > 0.0 else 0.0
         for c in range(_TILE * _TILE):
+            # One corner per cell, onto the zeros _in_sight left: a sum, not a select of the
+            # old value (a masked store).
             mine, d = t2[c] == fv, lv + tv[c]
-            gx[c] = d * ux if mine else gx[c]
-            gy[c] = d * uy if mine else gy[c]
+            gx[c] += d * ux if mine else 0.0
+            gy[c] += d * uy if mine else 0.0
     for c in range(_TILE * _TILE):
         u, b = t2[c], best[c]
-        via[c] = u if u >= 0.0 else via[c]
+        via[c] = u   # the corner, or −1 as _in_sight left it (in sight, or no corner beats it)
         t2[c] = b if u >= 0.0 else np.inf
     return True
 
 
 # Reassociation lets LLVM vectorise these sums, contraction fuses their multiply-adds: nothing
 # here decides a label, so it changes integrals in the last bits only, the same on every call.
-@njit(cache=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, fastmath={"reassoc", "contract"}, _nrt=False)
 def _tile_sums(i, slot, f, per, do_marg, do_mt, sums):
     """Adds to sums[:, i] robot i's integrals over its cells of the tile (it has ``slot``)."""
     owner, psis, best, second, xs, ys = f[_OWNER], f[_PSI], f[_BEST], f[_SECOND], f[_X], f[_Y]
@@ -413,15 +441,16 @@ def _tile_sums(i, slot, f, per, do_marg, do_mt, sums):
     m = sx = sy = cs = mg = mt = sm = smx = smy = gx = gy = 0.0
     for c in range(_TILE * _TILE):
         mine = owner[c] == s
-        psi = psis[c] if mine else 0.0
-        b = best[c] if mine else 0.0   # another robot's time may be inf (0·inf)
+        pc, bc, sc = psis[c], best[c], second[c]
+        psi = pc if mine else 0.0
+        b = bc if mine else 0.0   # another robot's time may be inf (0·inf)
         x, y = xs[c], ys[c]
         m += psi
         sx += psi * x
         sy += psi * y
         cs += psi * b
         if do_marg:
-            mg += psi * (second[c] - b if mine else 0.0)
+            mg += psi * (sc - b if mine else 0.0)
         if do_mt:
             mt += psi * math.sqrt(b)
         # In sight: (2 t_i / v_i)(p_i − q)/‖p_i − q‖ = (2/v_i²)(p_i − q), summed as the mass
