@@ -194,6 +194,28 @@ def test_a_move_that_crosses_no_wall_is_unchanged(name, seed):
     np.testing.assert_allclose(out[clear], end[clear], rtol=0, atol=1e-12 * sc.side)
 
 
+@settings(max_examples=40, deadline=None)
+@given(name=st.sampled_from(SLIDE_WORLDS + ["warehouse", "campus", "harbour"]),
+       seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([0.0, 1e-12, 1e-10, 1e-6, 1e-2]))
+def test_the_compiled_side_test_agrees_with_shapely_wherever_it_decides(name, seed, scale):
+    """slide()'s compiled test of which side of the boundary a point is on (shapely only for
+    points within 1e-11 of the side of a wall): the same answer as FreeSpace.contains, on
+    points anywhere in and around Q and on points at ``scale``·side from the walls."""
+    from tocc_env.geometry import _SURE, _free_or_near
+    sc = scenarios.get(name) if name in ("warehouse", "campus", "harbour") else cached(name)[0]
+    fs = sc.free_space
+    rng = np.random.default_rng(seed)
+    edges = fs.edges[rng.integers(len(fs.edges), size=300)]
+    on = edges[:, :2] + rng.uniform(0, 1, (300, 1)) * (edges[:, 2:] - edges[:, :2])
+    points = np.vstack([rng.uniform(-0.1, 1.1, (300, 2)) * sc.side, fs.edges[:, :2],
+                        on + rng.normal(size=(300, 2)) * scale * sc.side])
+    state = np.empty(len(points), dtype=np.int8)
+    _free_or_near(points, fs.edges, _SURE * sc.side, state)
+    sure = state >= 0
+    assert sure[:300].mean() > 0.9   # points at random are almost never that near a wall
+    np.testing.assert_array_equal(state[sure] == 1, fs.contains(points[sure]))
+
+
 def test_slide_goes_along_the_wall_it_hits():
     sc = scenarios.paper(obstacles=(((20.0, 20.0), (40.0, 20.0), (40.0, 40.0), (20.0, 40.0)),))
     fs = sc.free_space

@@ -142,7 +142,7 @@ def _span(s, k, x0, x1, y0, y1):
 # LLVM from vectorising it). Fields: the best and second-best time², the owner (−1: nobody),
 # upper bounds of the best and second-best time², the candidate robot's time² and upper bound,
 # and the cells' ψ and centres.
-_BEST, _SECOND, _OWNER, _UB, _UB2, _T2, _U, _PSI, _X, _Y = range(10)
+_BEST, _SECOND, _OWNER, _UB, _UB2, _T2, _U, _PSI = range(8)
 # Per robot tried on a tile (its slot), (fields, N, T²): whether each cell is in its shadow, its
 # first corner there (−1: in sight) and its gradient term.
 _HID, _VIA, _GX, _GY = range(4)
@@ -152,7 +152,6 @@ _HID, _VIA, _GX, _GY = range(4)
 def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, verts, corners,
           near, active, do_marg, do_mt, labels, sums):
     N = positions.shape[0]
-    n = density.shape[0]
     E = edges.shape[0]
     V = verts.shape[0]
     act = np.ones(N, dtype=np.bool_) if active.size == 0 else active
@@ -165,8 +164,7 @@ def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, ver
     _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow, legs)
     sums[:] = 0.0
     T = _TILE
-    nt = (n + T - 1) // T
-    f = np.empty((10, T * T))
+    f = np.empty((8, T * T))
     per = np.empty((4, N, T * T))
     # Per slot: its corners in sight by their bound over the tile.
     cand = np.empty((N, V), dtype=np.int64)
@@ -193,7 +191,8 @@ def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_
         y_lo = (t // nt) * T
         x_lo = (t % nt) * T
         rows, cols = min(T, n - y_lo), min(T, n - x_lo)
-        _enter(f, cells[t], density, y_lo, x_lo, rows, cols)
+        cell = cells[t]
+        _enter(f, cell, density, y_lo, x_lo, rows, cols)
         x0, x1, y0, y1 = box[t, 0], box[t, 1], box[t, 2], box[t, 3]
         ntried = 0
         if x0 <= x1:   # the tile has free cells
@@ -217,8 +216,8 @@ def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_
             bound[i] = np.inf
             tried[ntried] = i
             if _in_sight(i, ntried, t, positions[i, 0], positions[i, 1], w[i], worst, shadow,
-                         nshadow[i], legs, table, tmin, x0, x1, y0, y1, f, per, partial, rank,
-                         cand, nv):
+                         nshadow[i], legs, table, tmin, x0, x1, y0, y1, f, cell, per, partial,
+                         rank, cand, nv):
                 _merge(f, i)
                 _bound(f)
                 worst = _worst(f[_UB2] if do_marg else f[_UB])
@@ -227,14 +226,14 @@ def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_
             if nv[j] > 0:
                 i = tried[j]
                 if _round(i, j, t, positions[i, 0], positions[i, 1], w[i], do_marg, legs, table,
-                          f, per, rank, cand, nv[j], verts):
+                          f, cell, per, rank, cand, nv[j], verts):
                     _merge(f, i)
         owner = f[_OWNER]
         for r in range(rows):
             for k in range(cols):
                 labels[y_lo + r, x_lo + k] = int(owner[r * T + k])
         for j in range(ntried):
-            _tile_sums(tried[j], j, f, per, do_marg, do_mt, sums)
+            _tile_sums(tried[j], j, f, cell, per, do_marg, do_mt, sums)
 
 
 @njit(cache=True, inline="always")
@@ -243,12 +242,9 @@ def _enter(f, cells, density, y_lo, x_lo, rows, cols):
     space (and the padding) start at time 0: nobody takes them, and they never raise the
     tile's worst time."""
     T = _TILE
-    x, y, start, psi = f[_X], f[_Y], cells[2], f[_PSI]
+    start, psi = cells[2], f[_PSI]
     best, second, owner, ub, ub2 = f[_BEST], f[_SECOND], f[_OWNER], f[_UB], f[_UB2]
-    xs, ys = cells[0], cells[1]
     for c in range(T * T):
-        x[c] = xs[c]
-        y[c] = ys[c]
         best[c] = second[c] = ub[c] = ub2[c] = start[c]
         owner[c] = -1.0
         psi[c] = 0.0
@@ -299,7 +295,7 @@ def _worst(times):
 
 @njit(cache=True, inline="always")
 def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, table, tmin, x0, x1, y0, y1, f,
-              per, partial, rank, cand, nv):
+              cell, per, partial, rank, cand, nv):
     """Robot i's times² over tile t where in sight into f[_T2] (inf in its shadow, marked in its
     slot), upper bounds of them everywhere into f[_U] (round its nearest corner in shadow), its
     corners in sight by their bound into cand/rank[slot]. False where it can change nothing:
@@ -341,7 +337,7 @@ def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, table, tmin, x0, 
     nv[slot] = m if whole or npart else 0
     if whole and (m == 0 or rank[slot, 0] * rank[slot, 0] * wi > worst):
         return False
-    t2, u, xs, ys = f[_T2], f[_U], f[_X], f[_Y]
+    t2, u, xs, ys = f[_T2], f[_U], cell[0], cell[1]
     h, via, gx, gy = per[_HID, slot], per[_VIA, slot], per[_GX, slot], per[_GY, slot]
     hw = 1.0 if whole else 0.0
     for c in range(_TILE * _TILE):
@@ -375,13 +371,13 @@ def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, table, tmin, x0, 
 
 
 @njit(cache=True, inline="always")
-def _round(i, slot, t, px, py, wi, do_marg, legs, table, f, per, rank, cand, nv, verts):
+def _round(i, slot, t, px, py, wi, do_marg, legs, table, f, cell, per, rank, cand, nv, verts):
     """Robot i's times² round a corner over its cells in shadow of tile t into f[_T2] (inf
     where it cannot beat what the cell has, and in sight), with first corners and gradient
     terms; False where it beats no cell. A cell that neither the least bound nor the straight
     line lets beat what it has keeps it; the others try the corners by their bound, all at once
     (branch-free loops over the tile, one per corner), until the next bound beats none."""
-    t2, best, xs, ys = f[_T2], f[_U], f[_X], f[_Y]
+    t2, best, xs, ys = f[_T2], f[_U], cell[0], cell[1]
     h, via, gx, gy = per[_HID, slot], per[_VIA, slot], per[_GX, slot], per[_GY, slot]
     cut = f[_SECOND] if do_marg else f[_BEST]
     least = rank[slot, 0] * rank[slot, 0] * wi
@@ -433,9 +429,9 @@ def _round(i, slot, t, px, py, wi, do_marg, legs, table, f, per, rank, cand, nv,
 # Reassociation lets LLVM vectorise these sums, contraction fuses their multiply-adds: nothing
 # here decides a label, so it changes integrals in the last bits only, the same on every call.
 @njit(cache=True, fastmath={"reassoc", "contract"}, _nrt=False)
-def _tile_sums(i, slot, f, per, do_marg, do_mt, sums):
+def _tile_sums(i, slot, f, cell, per, do_marg, do_mt, sums):
     """Adds to sums[:, i] robot i's integrals over its cells of the tile (it has ``slot``)."""
-    owner, psis, best, second, xs, ys = f[_OWNER], f[_PSI], f[_BEST], f[_SECOND], f[_X], f[_Y]
+    owner, psis, best, second, xs, ys = f[_OWNER], f[_PSI], f[_BEST], f[_SECOND], cell[0], cell[1]
     via, gxs, gys = per[_VIA, slot], per[_GX, slot], per[_GY, slot]
     s = float(i)
     m = sx = sy = cs = mg = mt = sm = smx = smy = gx = gy = 0.0

@@ -45,6 +45,8 @@ __all__ = ["FreeSpace", "free_space", "polygon", "square"]
 _NUDGE = 1e-7   # how far reflex vertices move into free space, as a fraction of the side
 _BACKOFF = 1e-9  # how far short of a wall a blocked move stops, as a fraction of the side
 _SLIDES = 4      # walls a move may slide along within one step (a corner takes two)
+_SURE = 1e-11    # farther than this from every wall (a fraction of the side), a point's side of
+                 # the boundary is beyond doubt (rounding is ~1e-16 of the side)
 
 Vertices = tuple[tuple[float, float], ...]
 
@@ -132,9 +134,12 @@ def _cell_table(qx, qy, free, verts, vdist, edges, out):
 
 
 @njit(cache=True)
-def _slide(start, end, edges, backoff, out):
+def _slide(start, end, edges, backoff, tol, out, state):
     """Each robot's move start→end, stopped just short of the first wall it would cross and
-    continued along that wall (the displacement left projected onto it), up to _SLIDES walls."""
+    continued along that wall (the displacement left projected onto it), up to _SLIDES walls;
+    a robot whose end is out of free space stays at its start. Returns how many ends lie
+    within ``tol`` of a wall (``state`` −1, see :func:`_free_or_near`): only a robust
+    predicate can tell on which side those are."""
     for r in range(start.shape[0]):
         px, py = start[r, 0], start[r, 1]
         mx, my = end[r, 0] - px, end[r, 1] - py
@@ -167,6 +172,35 @@ def _slide(start, end, edges, backoff, out):
             mx, my = along * sx, along * sy
         out[r, 0] = px
         out[r, 1] = py
+    _free_or_near(out, edges, tol, state)
+    near = 0
+    for r in range(start.shape[0]):
+        near += state[r] < 0
+        if state[r] == 0:
+            out[r, 0], out[r, 1] = start[r, 0], start[r, 1]
+    return near
+
+
+@njit(cache=True)
+def _free_or_near(points, edges, tol, state):
+    """``state[r]``: 1 where point r lies in free space, 0 where it does not, −1 where it lies
+    within ``tol`` of a boundary edge. Farther than that from every edge, the crossing count of
+    a ray (every ring's edges, so holes count) is decided far above rounding, so it agrees with
+    :meth:`FreeSpace.contains`; nearer, only a robust predicate can tell."""
+    for r in range(points.shape[0]):
+        px, py = points[r, 0], points[r, 1]
+        inside, near = False, False
+        for e in range(edges.shape[0]):
+            ax, ay, bx, by = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+            dx, dy = bx - ax, by - ay
+            length2 = dx * dx + dy * dy
+            u = ((px - ax) * dx + (py - ay) * dy) / length2 if length2 > 0.0 else 0.0
+            u = min(max(u, 0.0), 1.0)
+            qx, qy = ax + u * dx - px, ay + u * dy - py
+            near |= qx * qx + qy * qy <= tol * tol
+            if (ay > py) != (by > py) and px < ax + (py - ay) * dx / dy:
+                inside = not inside
+        state[r] = -1 if near else (1 if inside else 0)
 
 
 class FreeSpace:
@@ -339,12 +373,15 @@ class FreeSpace:
         left, projected onto the edge), so it never ends inside an obstacle or outside the area."""
         start = np.ascontiguousarray(start, dtype=float)
         out = np.empty_like(start)
-        _slide(start, np.ascontiguousarray(end, dtype=float), self.edges, _BACKOFF * self.side,
-               out)
+        state = np.empty(len(out), dtype=np.int8)
         # A move that grazes a wall can stop within rounding of it, on either side: such a
-        # robot stays where it was, which was free.
-        stuck = ~self.contains(out)
-        out[stuck] = start[stuck]
+        # robot stays where it was, which was free. Only ends that near a wall need shapely's
+        # robust predicate (a call costs more than the whole slide).
+        if _slide(start, np.ascontiguousarray(end, dtype=float), self.edges,
+                  _BACKOFF * self.side, _SURE * self.side, out, state):
+            near = np.flatnonzero(state < 0)
+            stuck = near[~self.contains(out[near])]
+            out[stuck] = start[stuck]
         return out
 
 

@@ -21,6 +21,7 @@ from numba import njit
 from tocc_env._validation import positive_float
 from tocc_env.dynamics import _advance
 from tocc_env.geodesic import _descent, _partition, cell_stats, kernel_arguments
+from tocc_env.geometry import FreeSpace
 from tocc_env.incidents import Accident, IncidentManager
 from tocc_env.observation import ObservationLayout, _fill
 from tocc_env.partition import (
@@ -147,6 +148,7 @@ class CoverageSim:
         self.team: RobotTeam | None = None
         self.limited: LimitedCells | None = None
         self._descent: np.ndarray | None = None   # the descent points, with obstacles
+        self._free: FreeSpace | None = None   # with obstacles (a lookup hashes every vertex)
 
     # ---- state transitions ---------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, positions: np.ndarray | None = None) -> np.ndarray:
@@ -187,6 +189,7 @@ class CoverageSim:
         self.steps = steps
         self.time = steps * sc.step_period
         self._speeds = sc.speeds_array
+        self._free = sc.free_space if sc.geodesic else None
         self.resolved = ()
         self.limited = None
         n = sc.resolution
@@ -221,7 +224,7 @@ class CoverageSim:
         if sc.geodesic:
             # Walls stop and deflect the covering robots; dispatched ones already flew their
             # free-space paths (corners can fall within the step, where a slide would stop them).
-            slid = sc.free_space.slide(before, self.positions)
+            slid = self._free.slide(before, self.positions)
             if self.incidents is not None:
                 slid[self.incidents.flown] = self.positions[self.incidents.flown]
             self.positions = slid
@@ -273,7 +276,7 @@ class CoverageSim:
         with obstacles in one compiled call (``_refresh_world``)."""
         sc, layout = self.scenario, self.layout
         if sc.geodesic:
-            risk, free = sc.risk, sc.free_space
+            risk, free = sc.risk, self._free
             act = _ALL_ACTIVE if active is None else active
             labels = np.empty(self.density.shape, dtype=np.int32)
             self._descent = np.empty((self.n, 2))
