@@ -198,9 +198,10 @@ def test_a_move_that_crosses_no_wall_is_unchanged(name, seed):
 @given(name=st.sampled_from(SLIDE_WORLDS + ["warehouse", "campus", "harbour"]),
        seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([0.0, 1e-12, 1e-10, 1e-6, 1e-2]))
 def test_the_compiled_side_test_agrees_with_shapely_wherever_it_decides(name, seed, scale):
-    """slide()'s compiled test of which side of the boundary a point is on (shapely only for
-    points within 1e-11 of the side of a wall): the same answer as FreeSpace.contains, on
-    points anywhere in and around Q and on points at ``scale``·side from the walls."""
+    """slide()'s compiled test of which side of the boundary a point is on (exact on
+    axis-aligned walls, shapely only within 1e-11 of the side of a slanted one): the same answer
+    as FreeSpace.contains, on points anywhere in and around Q, on the walls and at
+    ``scale``·side from them."""
     from tocc_env.geometry import _SURE, _free_or_near
     sc = scenarios.get(name) if name in ("warehouse", "campus", "harbour") else cached(name)[0]
     fs = sc.free_space

@@ -45,8 +45,8 @@ __all__ = ["FreeSpace", "free_space", "polygon", "square"]
 _NUDGE = 1e-7   # how far reflex vertices move into free space, as a fraction of the side
 _BACKOFF = 1e-9  # how far short of a wall a blocked move stops, as a fraction of the side
 _SLIDES = 4      # walls a move may slide along within one step (a corner takes two)
-_SURE = 1e-11    # farther than this from every wall (a fraction of the side), a point's side of
-                 # the boundary is beyond doubt (rounding is ~1e-16 of the side)
+_SURE = 1e-11    # farther than this from every slanted wall (a fraction of the side), a point's
+                 # side of the boundary is beyond doubt (rounding is ~1e-16 of the side)
 
 Vertices = tuple[tuple[float, float], ...]
 
@@ -183,24 +183,30 @@ def _slide(start, end, edges, backoff, tol, out, state):
 
 @njit(cache=True)
 def _free_or_near(points, edges, tol, state):
-    """``state[r]``: 1 where point r lies in free space, 0 where it does not, −1 where it lies
-    within ``tol`` of a boundary edge. Farther than that from every edge, the crossing count of
-    a ray (every ring's edges, so holes count) is decided far above rounding, so it agrees with
-    :meth:`FreeSpace.contains`; nearer, only a robust predicate can tell."""
+    """``state[r]``: 1 where point r lies in free space (its boundary included), 0 where it does
+    not, −1 where it lies within ``tol`` of a slanted boundary edge: there only a robust
+    predicate can tell. Elsewhere the crossing count of a ray (every ring's edges, so holes
+    count) is decided far above rounding, so it agrees with :meth:`FreeSpace.contains`.
+    Axis-aligned edges (Q's sides, racks) are decided exactly at any distance: a robot pushed
+    against Q's side stands on it."""
     for r in range(points.shape[0]):
         px, py = points[r, 0], points[r, 1]
-        inside, near = False, False
+        inside, near, on = False, False, False
         for e in range(edges.shape[0]):
             ax, ay, bx, by = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
-            dx, dy = bx - ax, by - ay
-            length2 = dx * dx + dy * dy
-            u = ((px - ax) * dx + (py - ay) * dy) / length2 if length2 > 0.0 else 0.0
-            u = min(max(u, 0.0), 1.0)
-            qx, qy = ax + u * dx - px, ay + u * dy - py
-            near |= qx * qx + qy * qy <= tol * tol
-            if (ay > py) != (by > py) and px < ax + (py - ay) * dx / dy:
+            if ay == by:   # horizontal: never crosses the ray
+                on |= py == ay and min(ax, bx) <= px <= max(ax, bx)
+                continue
+            if ax == bx:
+                on |= px == ax and min(ay, by) <= py <= max(ay, by)
+            else:
+                dx, dy = bx - ax, by - ay
+                u = min(max(((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy), 0.0), 1.0)
+                qx, qy = ax + u * dx - px, ay + u * dy - py
+                near |= qx * qx + qy * qy <= tol * tol
+            if (ay > py) != (by > py) and px < ax + (py - ay) * (bx - ax) / (by - ay):
                 inside = not inside
-        state[r] = -1 if near else (1 if inside else 0)
+        state[r] = 1 if on else (-1 if near else (1 if inside else 0))
 
 
 class FreeSpace:
