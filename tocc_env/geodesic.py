@@ -150,7 +150,7 @@ _HID, _VIA, _GX, _GY = range(4)
 
 @njit(cache=True)
 def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, verts, corners,
-          near, active, do_marg, do_mt, labels, sums):
+          near, active, do_marg, do_mt, labels, sums, adj):
     N = positions.shape[0]
     E = edges.shape[0]
     V = verts.shape[0]
@@ -174,15 +174,16 @@ def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, ver
     tried = np.empty(N, dtype=np.int64)
     partial = np.empty(E, dtype=np.int64)
     _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_mt, labels,
-           sums, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial)
+           sums, adj, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial)
 
 
 # Without the runtime's reference counts: the sweep allocates nothing, and a count per view and
 # inlined call (two atomic calls into the runtime each) would cost a sixth of the kernel.
 @njit(cache=True, _nrt=False)
 def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_mt, labels,
-           sums, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial):
-    """:func:`_core`'s pass over the tiles, with its scratch."""
+           sums, adj, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial):
+    """:func:`_core`'s pass over the tiles, with its scratch: labels, integrals and which
+    robots' cells touch."""
     N = positions.shape[0]
     n = density.shape[0]
     T = _TILE
@@ -232,8 +233,46 @@ def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_
         for r in range(rows):
             for k in range(cols):
                 labels[y_lo + r, x_lo + k] = int(owner[r * T + k])
+        if ntried:
+            _touching(owner, labels, y_lo, x_lo, rows, cols, adj)
         for j in range(ntried):
             _tile_sums(tried[j], j, f, cell, per, do_marg, do_mt, sums)
+
+
+@njit(cache=True, inline="always")
+def _touching(owner, labels, y_lo, x_lo, rows, cols, adj):
+    """Robots whose cells are side by side, into adj: within the tile (only where two robots
+    own cells of it), and across its left and upper borders (those tiles are labelled
+    already), so every pair of neighbouring cells once."""
+    T = _TILE
+    lo, hi = np.inf, -1.0
+    for c in range(T * T):
+        o = owner[c]
+        hi = max(hi, o)
+        lo = min(lo, o if o >= 0.0 else np.inf)
+    if lo < hi:
+        for r in range(rows):
+            for k in range(cols):
+                a = int(owner[r * T + k])
+                if a >= 0:
+                    if k + 1 < cols:
+                        b = int(owner[r * T + k + 1])
+                        if b >= 0 and b != a:
+                            adj[a, b] = adj[b, a] = True
+                    if r + 1 < rows:
+                        b = int(owner[(r + 1) * T + k])
+                        if b >= 0 and b != a:
+                            adj[a, b] = adj[b, a] = True
+    if x_lo > 0:
+        for r in range(rows):
+            a, b = labels[y_lo + r, x_lo], labels[y_lo + r, x_lo - 1]
+            if a >= 0 and b >= 0 and a != b:
+                adj[a, b] = adj[b, a] = True
+    if y_lo > 0:
+        for k in range(cols):
+            a, b = labels[y_lo, x_lo + k], labels[y_lo - 1, x_lo + k]
+            if a >= 0 and b >= 0 and a != b:
+                adj[a, b] = adj[b, a] = True
 
 
 @njit(cache=True, inline="always")
@@ -463,26 +502,6 @@ def _tile_sums(i, slot, f, cell, per, do_marg, do_mt, sums):
 
 
 @njit(cache=True)
-def _adjacency(labels, N):
-    adj = np.zeros((N, N), dtype=np.bool_)
-    n = labels.shape[0]
-    for iy in range(n):
-        row = labels[iy]
-        below = labels[min(iy + 1, n - 1)]
-        for ix in range(n):
-            a = row[ix]
-            b = row[min(ix + 1, n - 1)]
-            c = below[ix]
-            # Neighbours that differ are rare: one predictable test per cell.
-            if (a != b or a != c) and a >= 0:
-                if b >= 0 and b != a:
-                    adj[a, b] = adj[b, a] = True
-                if c >= 0 and c != a:
-                    adj[a, c] = adj[c, a] = True
-    return adj
-
-
-@njit(cache=True)
 def _check(positions, speeds, active):
     """The error code (partition's) of robots the kernel cannot take, 0 where it can."""
     for i in range(positions.shape[0]):
@@ -508,8 +527,9 @@ def _partition(positions, speeds, density, cells, table, box, tmin, casts, edges
     if code:
         return code, sums, positions.copy(), np.zeros((N, N), dtype=np.bool_), \
             np.zeros((0, 2), dtype=np.int64), np.zeros((N, 2))
+    adj = np.zeros((N, N), dtype=np.bool_)
     _core(positions, speeds, density, cells, table, box, tmin, casts, edges, verts, corners,
-          near, active, do_marg, do_mt, labels, sums)
+          near, active, do_marg, do_mt, labels, sums, adj)
     centroid = positions.copy()
     gradient = np.empty((N, 2))
     for i in range(N):
@@ -522,7 +542,6 @@ def _partition(positions, speeds, density, cells, table, box, tmin, casts, edges
     for k in range(6):
         for i in range(N):
             sums[k, i] *= dA
-    adj = _adjacency(labels, N)
     npairs = 0
     for i in range(N):
         for j in range(i + 1, N):
