@@ -79,11 +79,13 @@ def _wraps(px, py, vx, vy, corner, near):
 
 
 @njit(cache=True, _nrt=False)
-def _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow, legs):
+def _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow, legs, seen,
+            nseen):
     """Per active robot i: ``shadow[i, :nshadow[i]]`` the edges it faces from their free side,
     each as three half-planes ``(a, b, c)`` in q (beyond the edge: ``c + b·qy + a·qx > 0``;
     within the closed wedge of the rays to its ends: ``≥ 0``, twice) whose intersection is what
-    the edge hides; ``legs[i, v]`` ‖p_i − v‖ for the corners in sight, inf for the others.
+    the edge hides; ``legs[i, v]`` ‖p_i − v‖ for the corners in sight, inf for the others, and
+    ``seen[i, :nseen[i]]`` those corners, in order (the tiles look at no others).
 
     A segment from p that leaves free space crosses first an edge that p faces, or one of its
     ends: so the edges seen from behind add nothing, and the wedges are closed, so that a line
@@ -92,7 +94,7 @@ def _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow,
     in sight that a path from p cannot bend at (:func:`_wraps`) count as out of sight."""
     V = verts.shape[0]
     for i in range(positions.shape[0]):
-        nshadow[i] = 0
+        nshadow[i] = nseen[i] = 0
         for v in range(V):
             legs[i, v] = np.inf
         if not act[i]:
@@ -124,6 +126,8 @@ def _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow,
                         and (s[8] + s[7] * vy) + s[6] * vx >= 0.0)
             if not hid and _wraps(px, py, vx, vy, corners[v], near):
                 legs[i, v] = math.hypot(vx - px, vy - py)
+                seen[i, nseen[i]] = v
+                nseen[i] += 1
 
 
 @njit(cache=True, inline="always")
@@ -161,7 +165,10 @@ def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, ver
     shadow = np.empty((N, E, 9))
     nshadow = np.empty(N, dtype=np.int64)
     legs = np.empty((N, V))
-    _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow, legs)
+    seen = np.empty((N, V), dtype=np.int64)
+    nseen = np.empty(N, dtype=np.int64)
+    _facing(positions, act, edges, casts, verts, corners, near, shadow, nshadow, legs, seen,
+            nseen)
     sums[:] = 0.0
     T = _TILE
     f = np.empty((8, T * T))
@@ -174,14 +181,16 @@ def _core(positions, speeds, density, cells, table, box, tmin, casts, edges, ver
     tried = np.empty(N, dtype=np.int64)
     partial = np.empty(E, dtype=np.int64)
     _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_mt, labels,
-           sums, adj, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial)
+           sums, adj, w, shadow, nshadow, legs, seen, nseen, f, per, cand, rank, nv, bound,
+           tried, partial)
 
 
 # Without the runtime's reference counts: the sweep allocates nothing, and a count per view and
 # inlined call (two atomic calls into the runtime each) would cost a sixth of the kernel.
 @njit(cache=True, _nrt=False)
 def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_mt, labels,
-           sums, adj, w, shadow, nshadow, legs, f, per, cand, rank, nv, bound, tried, partial):
+           sums, adj, w, shadow, nshadow, legs, seen, nseen, f, per, cand, rank, nv, bound,
+           tried, partial):
     """:func:`_core`'s pass over the tiles, with its scratch: labels, integrals and which
     robots' cells touch."""
     N = positions.shape[0]
@@ -217,8 +226,8 @@ def _sweep(positions, density, cells, table, box, tmin, verts, act, do_marg, do_
             bound[i] = np.inf
             tried[ntried] = i
             if _in_sight(i, ntried, t, positions[i, 0], positions[i, 1], w[i], worst, shadow,
-                         nshadow[i], legs, table, tmin, x0, x1, y0, y1, f, cell, per, partial,
-                         rank, cand, nv):
+                         nshadow[i], legs, seen, nseen, table, tmin, x0, x1, y0, y1, f, cell,
+                         per, partial, rank, cand, nv):
                 _merge(f, i)
                 _bound(f)
                 worst = _worst(f[_UB2] if do_marg else f[_UB])
@@ -277,16 +286,18 @@ def _touching(owner, labels, y_lo, x_lo, rows, cols, adj):
 
 @njit(cache=True, inline="always")
 def _enter(f, cells, density, y_lo, x_lo, rows, cols):
-    """A tile's cells into the tile-local state: centres, ψ, nobody's yet. Cells outside free
-    space (and the padding) start at time 0: nobody takes them, and they never raise the
-    tile's worst time."""
+    """A tile's cells into the tile-local state: ψ, nobody's yet. Cells outside free space
+    (and the padding) start at time 0: nobody takes them, and they never raise the tile's
+    worst time."""
     T = _TILE
     start, psi = cells[2], f[_PSI]
     best, second, owner, ub, ub2 = f[_BEST], f[_SECOND], f[_OWNER], f[_UB], f[_UB2]
     for c in range(T * T):
         best[c] = second[c] = ub[c] = ub2[c] = start[c]
         owner[c] = -1.0
-        psi[c] = 0.0
+    if rows < T or cols < T:   # the padding has no risk
+        for c in range(T * T):
+            psi[c] = 0.0
     for r in range(rows):
         row = density[y_lo + r]
         for k in range(cols):
@@ -333,8 +344,8 @@ def _worst(times):
 
 
 @njit(cache=True, inline="always")
-def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, table, tmin, x0, x1, y0, y1, f,
-              cell, per, partial, rank, cand, nv):
+def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, seen, nseen, table, tmin, x0, x1,
+              y0, y1, f, cell, per, partial, rank, cand, nv):
     """Robot i's times² over tile t where in sight into f[_T2] (inf in its shadow, marked in its
     slot), upper bounds of them everywhere into f[_U] (round its nearest corner in shadow), its
     corners in sight by their bound into cand/rank[slot]. False where it can change nothing:
@@ -362,7 +373,8 @@ def _in_sight(i, slot, t, px, py, wi, worst, shadow, ns, legs, table, tmin, x0, 
     # allocation).
     m = 0
     if whole or npart:
-        for v in range(legs.shape[1]):
+        for q in range(nseen[i]):
+            v = seen[i, q]
             lb = legs[i, v] + tmin[t, v]
             if lb < np.inf:
                 j = m
