@@ -43,6 +43,7 @@ from tocc_env.partition import (
     _NO_ACTIVE,
     CellStats,
     _coerce,
+    _link,
     _message,
 )
 
@@ -145,7 +146,7 @@ def _span(s, k, x0, x1, y0, y1):
 # arrays taken before the loop, all float (an integer select, or a 2-d index in the loop, keeps
 # LLVM from vectorising it). Fields: the best and second-best time², the owner (−1: nobody),
 # upper bounds of the best and second-best time², the candidate robot's time² and upper bound,
-# and the cells' ψ and centres.
+# and the cells' ψ (their centres are read in place, from the tile's row of ``cells``).
 _BEST, _SECOND, _OWNER, _UB, _UB2, _T2, _U, _PSI = range(8)
 # Per robot tried on a tile (its slot), (fields, N, T²): whether each cell is in its shadow, its
 # first corner there (−1: in sight) and its gradient term.
@@ -263,25 +264,23 @@ def _touching(owner, labels, y_lo, x_lo, rows, cols, adj):
         for r in range(rows):
             for k in range(cols):
                 a = int(owner[r * T + k])
-                if a >= 0:
-                    if k + 1 < cols:
-                        b = int(owner[r * T + k + 1])
-                        if b >= 0 and b != a:
-                            adj[a, b] = adj[b, a] = True
-                    if r + 1 < rows:
-                        b = int(owner[(r + 1) * T + k])
-                        if b >= 0 and b != a:
-                            adj[a, b] = adj[b, a] = True
+                if k + 1 < cols:
+                    _touch(adj, a, int(owner[r * T + k + 1]))
+                if r + 1 < rows:
+                    _touch(adj, a, int(owner[(r + 1) * T + k]))
     if x_lo > 0:
         for r in range(rows):
-            a, b = labels[y_lo + r, x_lo], labels[y_lo + r, x_lo - 1]
-            if a >= 0 and b >= 0 and a != b:
-                adj[a, b] = adj[b, a] = True
+            _touch(adj, labels[y_lo + r, x_lo], labels[y_lo + r, x_lo - 1])
     if y_lo > 0:
         for k in range(cols):
-            a, b = labels[y_lo, x_lo + k], labels[y_lo - 1, x_lo + k]
-            if a >= 0 and b >= 0 and a != b:
-                adj[a, b] = adj[b, a] = True
+            _touch(adj, labels[y_lo, x_lo + k], labels[y_lo - 1, x_lo + k])
+
+
+@njit(cache=True, inline="always")
+def _touch(adj, a, b):
+    """Links robots a and b where both own their cells (−1: nobody) and they differ."""
+    if a >= 0 and b >= 0 and a != b:
+        _link(adj, a, b)
 
 
 @njit(cache=True, inline="always")
