@@ -21,6 +21,9 @@ from tocc_env.observation import ObservationLayout
 # Offsets and positions are float32 fractions of the side: a recovered neighbour lies within a
 # few ulps of a robot's position, two robots never that close (they would share every cell).
 _MATCH = 1e-5
+# How CoverageGNN reads an observation (see its doc), and the least share it takes the log of.
+INPUTS = ("side", "local")
+_EMPTY = 1e-9
 
 
 def neighbour_graph(obs: np.ndarray, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray]:
@@ -64,6 +67,15 @@ class CoverageGNN(nn.Module):
     the speed ratio v_j / v_i); robot i pools its messages by mean and by max and adds an MLP of
     (h_i, mean, max) to h_i — then an action head.
 
+    ``inputs`` says how the observation is read. ``"side"``: as the env gives it, lengths as
+    fractions of the side and risk as shares of the team's total, which shrink as the team grows
+    (offsets as 1/√N, shares as 1/N), so a team larger than any in training feeds values the
+    network never saw. ``"local"``: each robot measures lengths in its own local length ℓ_i, the
+    mean distance to the neighbours it lists (the side for a robot with none): the centroid and
+    neighbour offsets are divided by ℓ_i, and the mass and cost shares become
+    log(share) − 2 log ℓ_i, the own cell's risk per area of that scale (both shares go as ℓ²
+    when the team grows). The edges' offsets are divided by the receiver's ℓ_i too.
+
     With ``greedy_radius`` r (a fraction of the side) the head is a *correction* of the greedy
     action (C_i − p_i) / max(‖C_i − p_i‖, r), the local optimum's tracker, by up to ±2 per
     component: the network only has to learn where the planner leaves a basin, not how to track
@@ -71,10 +83,13 @@ class CoverageGNN(nn.Module):
     """
 
     def __init__(self, layout: ObservationLayout, *, hidden: int = 64, rounds: int = 2,
-                 greedy_radius: float | None = None):
+                 greedy_radius: float | None = None, inputs: str = "side"):
         super().__init__()
+        if inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
         self.layout = layout
         self.hidden, self.rounds, self.greedy_radius = hidden, rounds, greedy_radius
+        self.inputs = inputs
         d = layout.size
         self.register_buffer("mean", torch.zeros(d))
         self.register_buffer("std", torch.ones(d))
@@ -85,18 +100,41 @@ class CoverageGNN(nn.Module):
         s = layout.slices
         self._position, self._speed, self._offset = (s["position"], s["speed"],
                                                      s["centroid_offset"])
+        self._neighbors, self._shares = s["neighbors"], slice(s["mass_share"].start,
+                                                              s["cost_share"].stop)
+
+    def read(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoder's input (N, D) before standardization, and each robot's length unit (N,)
+        for the edges: the observation and ones with ``inputs="side"`` (see the class doc)."""
+        if self.inputs == "side":
+            return obs, torch.ones(len(obs), dtype=obs.dtype)
+        n = len(obs)
+        nb = obs[:, self._neighbors].reshape(n, self.layout.n_neighbors, 4)
+        present = nb[..., 3]
+        count = present.sum(1)
+        ell = torch.where(count > 0, (nb[..., :2].norm(dim=-1) * present).sum(1)
+                          / count.clamp_min(1.0), torch.ones_like(count))
+        x = obs.clone()
+        x[:, self._offset] = obs[:, self._offset] / ell[:, None]
+        x[:, self._neighbors] = torch.cat([nb[..., :2] / ell[:, None, None], nb[..., 2:]],
+                                          dim=-1).reshape(n, -1)
+        # Shares are ≥ 0; an empty cell reads as a very low but finite log.
+        x[:, self._shares] = (obs[:, self._shares].clamp_min(_EMPTY).log()
+                              - 2.0 * ell.log()[:, None])
+        return x, ell
 
     def standardize_with(self, obs: np.ndarray) -> None:
         """Fix the input standardization to the statistics of observations (…, D)."""
-        flat = torch.as_tensor(obs.reshape(-1, obs.shape[-1]), dtype=torch.float32)
+        flat, _ = self.read(torch.as_tensor(obs.reshape(-1, obs.shape[-1]), dtype=torch.float32))
         self.mean.copy_(flat.mean(0))
         self.std.copy_(flat.std(0).clamp_min(1e-3))
 
     def forward(self, obs: torch.Tensor, sources: torch.Tensor, targets: torch.Tensor
                 ) -> torch.Tensor:
-        h = self.encode((obs - self.mean) / self.std)
+        x, ell = self.read(obs)
+        h = self.encode((x - self.mean) / self.std)
         pos, speed = obs[:, self._position], obs[:, self._speed]
-        offset = pos[sources] - pos[targets]
+        offset = (pos[sources] - pos[targets]) / ell[targets, None]
         edge = torch.cat([offset, offset.norm(dim=1, keepdim=True),
                           speed[sources] / speed[targets].clamp_min(1e-6)], dim=1)
         count = torch.zeros(len(obs), 1).index_add_(0, targets, torch.ones(len(targets), 1))
@@ -112,4 +150,3 @@ class CoverageGNN(nn.Module):
         offset = obs[:, self._offset]
         reach = offset.norm(dim=1, keepdim=True).clamp_min(self.greedy_radius)
         return offset / reach + 2.0 * torch.tanh(self.head(h))
-

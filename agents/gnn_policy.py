@@ -77,7 +77,8 @@ def save_gnn(net: CoverageGNN, path: str | Path, *, action_repeat: int,
     lay = net.layout
     card = {"format": GNN_FORMAT, "name": path.stem, "n_neighbors": lay.n_neighbors,
             "risk_patch": lay.patch, "risk_map": lay.risk_map, "hidden": net.hidden,
-            "rounds": net.rounds, "greedy_radius": net.greedy_radius, "action_repeat": action_repeat, **(extra or {})}
+            "rounds": net.rounds, "greedy_radius": net.greedy_radius, "inputs": net.inputs,
+            "action_repeat": action_repeat, **(extra or {})}
     with atomic_write(path, "wb") as fh:
         torch.save(net.state_dict(), fh)
     with atomic_write(path.with_suffix(".json")) as fh:
@@ -98,7 +99,8 @@ def read_gnn(path: str | Path) -> tuple[CoverageGNN, dict[str, Any]]:
                                    patch=int(card["risk_patch"]), risk_map=int(card["risk_map"]))
         radius = card.get("greedy_radius")
         net = CoverageGNN(layout, hidden=int(card["hidden"]), rounds=int(card["rounds"]),
-                          greedy_radius=None if radius is None else float(radius))
+                          greedy_radius=None if radius is None else float(radius),
+                          inputs=str(card.get("inputs", "side")))
         net.load_state_dict(weights)
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise ModelLoadError(f"model {path} does not fit its card {path.with_suffix('.json')}: "

@@ -65,6 +65,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--greedy-radius", type=float, default=1.0,
                    help="m: learn a correction of greedy with this slow-down radius (0: learn "
                    "the whole action)")
+    # The choices are agents.gnn.INPUTS, spelled out so that the CLI starts without torch.
+    p.add_argument("--inputs", choices=("side", "local"), default="side",
+                   help="how the network reads lengths and shares: as fractions of the side and "
+                   "of the team (side), or in each robot's local length (local), so that team "
+                   "sizes beyond training look familiar")
     p.add_argument("--epochs", type=int, default=4, help="passes over the data per iteration")
     p.add_argument("--batch", type=int, default=64, help="teams per gradient step")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the fitting")
@@ -109,7 +114,8 @@ def _net(config: dict[str, Any], weights: dict[str, Any] | None):
     net = CoverageGNN(ObservationLayout(n_neighbors=config["neighbors"],
                                         risk_map=config["risk_map"]),
                       hidden=config["hidden"], rounds=config["rounds"],
-                      greedy_radius=config["greedy_radius"])
+                      greedy_radius=config["greedy_radius"],
+                      inputs=config.get("inputs", "side"))
     if weights is not None:
         net.load_state_dict(weights)
     return net
@@ -157,7 +163,7 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 def _config(args: argparse.Namespace) -> dict[str, Any]:
     return {"neighbors": args.neighbors, "risk_map": args.risk_map, "hidden": args.hidden,
-            "rounds": args.rounds, "repeat": args.action_repeat,
+            "rounds": args.rounds, "repeat": args.action_repeat, "inputs": args.inputs,
             "greedy_radius": args.greedy_radius / _TRAIN_SIDE if args.greedy_radius > 0 else None}
 
 
@@ -279,6 +285,7 @@ def run(args: argparse.Namespace) -> int:
         for key in ("neighbors", "risk_map", "hidden", "rounds", "greedy_radius", "action_repeat",
                     "seed"):
             setattr(args, key, recorded[key])
+        args.inputs = recorded.get("inputs", "side")   # runs from before the option read "side"
     else:
         if progress_path.exists():
             raise SystemExit(f"{out} holds a run already: pass --resume, or another --out")

@@ -111,15 +111,16 @@ def test_graph_is_the_observed_neighbours(n):
     np.testing.assert_array_equal(got, want)
 
 
-def _net(layout: ObservationLayout, seed: int = 0) -> CoverageGNN:
+def _net(layout: ObservationLayout, seed: int = 0, inputs: str = "side") -> CoverageGNN:
     torch.manual_seed(seed)
-    return CoverageGNN(layout, hidden=16, rounds=2)
+    return CoverageGNN(layout, hidden=16, rounds=2, inputs=inputs)
 
 
+@pytest.mark.parametrize("inputs", ["side", "local"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_actions_follow_a_relabelling(seed):
+def test_actions_follow_a_relabelling(seed, inputs):
     env, block = _team(9, seed)
-    net = _net(env.layout, seed)
+    net = _net(env.layout, seed, inputs)
     policy_actions = _actions(net, block, env.layout)
     perm = np.random.default_rng(seed).permutation(len(block))
     relabelled = _actions(net, block[perm], env.layout)
@@ -168,12 +169,58 @@ def test_one_model_for_2_16_and_64_robots(tmp_path, shipped):
             obs, *_ = env.step(actions)
 
 
-def test_saved_model_round_trips_and_bad_cards_are_named(tmp_path):
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(2, 40), seed=st.integers(0, 10_000), scale=st.floats(0.05, 20.0))
+def test_local_inputs_do_not_see_the_length_scale(n, seed, scale):
+    """With ``inputs="local"`` a team whose every offset is c times longer and whose shares are c²
+    times larger (what a team of N/c² robots looks like) reads the same: the local length
+    absorbs c. The same scaling moves the ``"side"`` inputs."""
+    _, block = _team(n, seed)
     layout = ObservationLayout(n_neighbors=6, risk_map=4)
-    net = _net(layout, 5)
+    s = layout.slices
+    scaled = block.astype(np.float64).copy()
+    nb = scaled[:, s["neighbors"]].reshape(n, 6, 4)
+    nb[..., :2] *= scale
+    scaled[:, s["neighbors"]] = nb.reshape(n, -1)
+    scaled[:, s["centroid_offset"]] *= scale
+    scaled[:, s["mass_share"]] *= scale ** 2
+    scaled[:, s["cost_share"]] *= scale ** 2
+    local = CoverageGNN(layout, inputs="local")
+    x, ell = local.read(torch.as_tensor(block, dtype=torch.float64))
+    y, ell_scaled = local.read(torch.as_tensor(scaled))
+    np.testing.assert_allclose(ell_scaled.numpy(), scale * ell.numpy(), rtol=1e-12)
+    keep = np.ones(layout.size, dtype=bool)
+    for share in ("mass_share", "cost_share"):
+        keep[s[share]] = False
+        col = s[share].start
+        # Compared where neither share is clamped as an empty cell's.
+        full = np.minimum(block[:, col], scaled[:, col]) > 1e-8
+        np.testing.assert_allclose(y.numpy()[full, col], x.numpy()[full, col], atol=1e-9)
+    np.testing.assert_allclose(y.numpy()[:, keep], x.numpy()[:, keep], rtol=1e-9, atol=1e-12)
+    side_x, _ = CoverageGNN(layout).read(torch.as_tensor(scaled))
+    np.testing.assert_array_equal(side_x.numpy(), scaled)
+
+
+def test_local_inputs_are_finite_for_lone_robots_and_empty_cells():
+    layout = ObservationLayout(n_neighbors=6, risk_map=4)
+    _, block = _team(3)
+    block[0, layout.slices["neighbors"]] = 0.0          # lists no neighbour: ℓ is the side
+    block[1, layout.slices["mass_share"]] = 0.0         # an empty cell
+    block[1, layout.slices["cost_share"]] = 0.0
+    x, ell = CoverageGNN(layout, inputs="local").read(torch.as_tensor(block))
+    assert torch.isfinite(x).all() and ell[0] == 1.0
+    with pytest.raises(ValueError, match="inputs must be one of"):
+        CoverageGNN(layout, inputs="global")
+
+
+@pytest.mark.parametrize("inputs", ["side", "local"])
+def test_saved_model_round_trips_and_bad_cards_are_named(tmp_path, inputs):
+    layout = ObservationLayout(n_neighbors=6, risk_map=4)
+    net = _net(layout, 5, inputs)
     path = save_gnn(net, tmp_path / "m", action_repeat=5, extra={"note": "x"})
     again, card = read_gnn(path)
     assert card["note"] == "x" and card["format"] == "tocc_env.gnn-policy/1"
+    assert again.inputs == card["inputs"] == inputs
     for (k, a), b in zip(net.state_dict().items(), again.state_dict().values()):
         assert torch.equal(a, b), k
     card["risk_map"] = 5
