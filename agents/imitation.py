@@ -9,6 +9,12 @@ taught what to do where *it* goes, not only where the planner goes (Ross, Gordon
 2011). The network is then fitted to everything recorded so far (warm-started from the previous
 iteration), scored on validation starts of the paper's scenario against greedy, and saved.
 
+The planner flies a robot to a plan's target over seconds, a target the learner never sees. In
+the learner's decisions those flights are left unfinished, the planner keeps the plan, and its
+labels say "fly" for about half of the robot-decisions against a tenth in its own episodes.
+``--finish-flights`` lets the planner fly the robots it has sent until they arrive, and the
+learner drive the others.
+
 Worlds: the randomized family with a team size drawn from ``--sizes`` (2–32), and a fraction
 ``--paper-fraction`` of episodes on the paper's scenario from random starts (seeds ≥ 100000, so
 the benchmark's held-out starts 1000–1019 and the validation starts 2000–2002 are never seen).
@@ -70,6 +76,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="how the network reads lengths and shares: as fractions of the side and "
                    "of the team (side), or in each robot's local length (local), so that team "
                    "sizes beyond training look familiar")
+    p.add_argument("--finish-flights", action="store_true",
+                   help="in the learner's decisions, let the planner fly the robots it has sent "
+                   "to a target until they reach it (the learner drives the others)")
     p.add_argument("--epochs", type=int, default=4, help="passes over the data per iteration")
     p.add_argument("--batch", type=int, default=64, help="teams per gradient step")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the fitting")
@@ -154,7 +163,11 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
                 actions = teacher
             else:
                 mine = learner.act(block)
-                actions = {a: mine[i] for i, a in enumerate(env.agents)}
+                # The planner's flights are its hidden state (a target the learner cannot see):
+                # left to the learner, they are never finished and the plan stays adopted.
+                flying = expert.flying if cfg.get("finish_flights") else np.zeros(len(mine), bool)
+                actions = {a: teacher[a] if flying[i] else mine[i]
+                           for i, a in enumerate(env.agents)}
         obs, _, _, trunc, _ = env.step(actions)
         if not env.agents or all(trunc.values()):
             break
@@ -164,6 +177,7 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
 def _config(args: argparse.Namespace) -> dict[str, Any]:
     return {"neighbors": args.neighbors, "risk_map": args.risk_map, "hidden": args.hidden,
             "rounds": args.rounds, "repeat": args.action_repeat, "inputs": args.inputs,
+            "finish_flights": args.finish_flights,
             "greedy_radius": args.greedy_radius / _TRAIN_SIDE if args.greedy_radius > 0 else None}
 
 
@@ -285,7 +299,9 @@ def run(args: argparse.Namespace) -> int:
         for key in ("neighbors", "risk_map", "hidden", "rounds", "greedy_radius", "action_repeat",
                     "seed"):
             setattr(args, key, recorded[key])
-        args.inputs = recorded.get("inputs", "side")   # runs from before the option read "side"
+        # Runs from before these options read "side" and learner-flown flights.
+        args.inputs = recorded.get("inputs", "side")
+        args.finish_flights = recorded.get("finish_flights", False)
     else:
         if progress_path.exists():
             raise SystemExit(f"{out} holds a run already: pass --resume, or another --out")

@@ -127,6 +127,11 @@ class PlannerController(LocalController):
         self._corners: list[list[np.ndarray]] = [[] for _ in range(self.scenario.n_robots)]
         self._next_plan = -math.inf
 
+    @property
+    def flying(self) -> np.ndarray:
+        """(N,) bool: the robots on their way to a plan's target (the rest track greedily)."""
+        return ~np.isnan(self._targets[:, 0])
+
     def control(self, local: dict[str, np.ndarray]) -> np.ndarray:
         p, v = local["position"], local["speed"]
         t = float(local["elapsed"][0])

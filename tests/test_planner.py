@@ -34,6 +34,23 @@ def test_planner_escapes_the_basin_greedy_settles_in():
     assert sorted(d.argmin(axis=1).tolist()) == [0, 1, 2] and d.min(axis=1).max() < 2.0
 
 
+def test_flying_names_the_robots_sent_to_a_target_until_they_arrive():
+    env = tocc_env.parallel_env(THREE_PEAKS)
+    policy = make_policy("planner", THREE_PEAKS)
+    obs, _ = env.reset()
+    policy.reset()
+    seen = []
+    while env.agents:
+        actions = policy(obs)
+        seen.append(policy.flying.copy())
+        for i, a in enumerate(env.possible_agents):
+            if seen[-1][i]:   # in flight: top speed at the target, whatever the centroid
+                assert np.linalg.norm(actions[a]) == pytest.approx(1.0)
+        obs, *_ = env.step(actions)
+    seen = np.array(seen)
+    assert seen[0].any() and not seen[-1].any()   # sent off at the first plan, all arrived
+
+
 @pytest.mark.parametrize("scenario", [
     pytest.param(tocc_env.scenarios.paper(dt=0.05, horizon=12.0, resolution=50), id="paper"),
     pytest.param(tocc_env.scenarios.randomized(10_003, n_robots=9).replace(
@@ -71,3 +88,26 @@ def test_planner_commands_stay_within_top_speed_and_repeat(scenario):
 def test_planner_refuses_bad_parameters(kwargs, field):
     with pytest.raises(ValueError, match=field):
         PlannerController(THREE_PEAKS, **kwargs)
+
+
+@pytest.mark.parametrize("finish", [False, True])
+def test_dagger_lets_the_planner_finish_its_flights_only_when_asked(finish):
+    """A learner that stands still drives every decision (β = 0): alone it leaves the robots
+    where they start; with ``finish_flights`` the planner flies the robots it sends off, and they
+    reach the two peaks greedy never finds."""
+    torch = pytest.importorskip("torch")
+    from agents.imitation import Job, _net, rollout
+    cfg = {"neighbors": 2, "risk_map": 2, "hidden": 8, "rounds": 1, "repeat": 1,
+           "greedy_radius": None, "inputs": "side", "finish_flights": finish}
+    still = _net(cfg, None).state_dict()
+    still["head.2.weight"] = torch.zeros_like(still["head.2.weight"])
+    still["head.2.bias"] = torch.zeros_like(still["head.2.bias"])
+    blocks, labels = rollout(Job(THREE_PEAKS, 0, 0.0, still, cfg, rng_seed=0))
+    layout = tocc_env.parallel_env(THREE_PEAKS, n_neighbors=2, risk_map=2).layout
+    at = lambda b: b[:, layout.slices["position"]] * THREE_PEAKS.side   # noqa: E731
+    moved = np.linalg.norm(at(blocks[-1]) - at(blocks[0]), axis=1)
+    if not finish:
+        np.testing.assert_array_equal(moved, 0.0)
+        return
+    d = np.linalg.norm(at(blocks[-1])[:, None] - np.array(PEAKS)[None], axis=-1)
+    assert moved.max() > 20.0 and np.sort(d.min(axis=0))[:2].max() < 2.0
