@@ -102,12 +102,12 @@ def test_dagger_lets_the_planner_finish_its_flights_only_when_asked(finish):
     still = _net(cfg, None).state_dict()
     still["head.2.weight"] = torch.zeros_like(still["head.2.weight"])
     still["head.2.bias"] = torch.zeros_like(still["head.2.bias"])
-    blocks, labels = rollout(Job(THREE_PEAKS, 0, 0.0, still, cfg, rng_seed=0))
-    layout = tocc_env.parallel_env(THREE_PEAKS, n_neighbors=2, risk_map=2).layout
-    at = lambda b: b[:, layout.slices["position"]] * THREE_PEAKS.side   # noqa: E731
-    moved = np.linalg.norm(at(blocks[-1]) - at(blocks[0]), axis=1)
+    blocks, _ = rollout(Job(THREE_PEAKS, 0, 0.0, still, cfg, rng_seed=0))
+    where = tocc_env.parallel_env(THREE_PEAKS, n_neighbors=2, risk_map=2).layout.slices["position"]
+    first, last = (b[:, where] * THREE_PEAKS.side for b in (blocks[0], blocks[-1]))
+    moved = np.linalg.norm(last - first, axis=1)
     if not finish:
         np.testing.assert_array_equal(moved, 0.0)
         return
-    d = np.linalg.norm(at(blocks[-1])[:, None] - np.array(PEAKS)[None], axis=-1)
+    d = np.linalg.norm(last[:, None] - np.array(PEAKS)[None], axis=-1)
     assert moved.max() > 20.0 and np.sort(d.min(axis=0))[:2].max() < 2.0
