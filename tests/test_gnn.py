@@ -188,13 +188,17 @@ def test_local_inputs_do_not_see_the_length_scale(n, seed, scale):
     local = CoverageGNN(layout, inputs="local")
     x, ell = local.read(torch.as_tensor(block, dtype=torch.float64))
     y, ell_scaled = local.read(torch.as_tensor(scaled))
-    np.testing.assert_allclose(ell_scaled.numpy(), scale * ell.numpy(), rtol=1e-12)
+    # A robot that lists no neighbour (its cell empty, say) measures in the side, which c moves.
+    heard = block[:, s["neighbors"]].reshape(n, 6, 4)[:, :, 3].any(axis=1)
+    assert heard.any()
+    x, y = x[torch.as_tensor(heard)], y[torch.as_tensor(heard)]
+    np.testing.assert_allclose(ell_scaled.numpy()[heard], scale * ell.numpy()[heard], rtol=1e-12)
     keep = np.ones(layout.size, dtype=bool)
     for share in ("mass_share", "cost_share"):
         keep[s[share]] = False
         col = s[share].start
         # Compared where neither share is clamped as an empty cell's.
-        full = np.minimum(block[:, col], scaled[:, col]) > 1e-8
+        full = np.minimum(block[heard, col], scaled[heard, col]) > 1e-8
         np.testing.assert_allclose(y.numpy()[full, col], x.numpy()[full, col], atol=1e-9)
     np.testing.assert_allclose(y.numpy()[:, keep], x.numpy()[:, keep], rtol=1e-9, atol=1e-12)
     side_x, _ = CoverageGNN(layout).read(torch.as_tensor(scaled))
