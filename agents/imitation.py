@@ -163,11 +163,12 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
                 actions = teacher
             else:
                 mine = learner.act(block)
-                # The planner's flights are its hidden state (a target the learner cannot see):
-                # left to the learner, they are never finished and the plan stays adopted.
-                flying = expert.flying if cfg.get("finish_flights") else np.zeros(len(mine), bool)
-                actions = {a: teacher[a] if flying[i] else mine[i]
-                           for i, a in enumerate(env.agents)}
+                if cfg.get("finish_flights"):
+                    # The planner's flights are its hidden state (a target the learner cannot
+                    # see): left to the learner, they are never finished and the plan stays.
+                    for i in np.flatnonzero(expert.flying):
+                        mine[i] = teacher[env.agents[i]]
+                actions = {a: mine[i] for i, a in enumerate(env.agents)}
         obs, _, _, trunc, _ = env.step(actions)
         if not env.agents or all(trunc.values()):
             break
