@@ -47,6 +47,7 @@ from agents.imitation import (
     VALIDATION_STARTS,
     episode_cost,
     parallel_map,
+    restore_arguments,
     training_world,
 )
 from tocc_env._io import atomic_write
@@ -56,10 +57,6 @@ PARAMS = ("last", "head", "all")
 # Validation worlds are training_world indices from here on: far above any pool, so the two never
 # share a world.
 _VALIDATION_INDEX = 1_000_000
-# Arguments that may change on --resume without changing the results.
-_FREE_ON_RESUME = ("out", "resume", "iterations", "workers", "no_progress", "command")
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init", type=Path, required=True,
                    help="the GNN model to start from (a .pt with its .json card, e.g. from "
@@ -168,10 +165,8 @@ def _start(args: argparse.Namespace) -> dict[str, Any]:
         if not progress_path.is_file():
             raise SystemExit(f"tocc finetune --resume: {progress_path} does not exist")
         progress = json.loads(progress_path.read_text())
-        for key, value in progress["arguments"].items():
-            if key not in _FREE_ON_RESUME:
-                setattr(args, key, Path(value) if key == "init" else value)
-        progress["arguments"]["iterations"] = args.iterations   # the cards record the new total
+        restore_arguments(args, progress["arguments"])
+        args.init = Path(args.init)
         return progress
     if progress_path.exists():
         raise SystemExit(f"tocc finetune: {args.out} holds a run already: pass --resume, or "

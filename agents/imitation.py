@@ -22,7 +22,9 @@ the benchmark's held-out starts 1000–1019 and the validation starts 2000–200
 Files in OUT: ``data/iter_<k>.npz`` (the recorded decisions), ``model.pt``/``.json`` (the latest
 network and its card), ``best.pt``/``.json`` (the best on the validation starts), and
 ``progress.json`` (per iteration: β, decisions, loss, validation score, wall time). Every file is
-written atomically; ``--resume`` continues after the last finished iteration.
+written atomically; ``--resume`` continues after the last finished iteration, with the arguments
+it recorded (only ``--iterations``, ``--workers`` and ``--no-progress`` may change), bit-identical
+to a run that was never interrupted.
 """
 
 from __future__ import annotations
@@ -51,10 +53,32 @@ _TRAIN_SEED_BASE = 100_000
 _TRAIN_SIDE = 100.0   # m: the side of every training world (the paper's and the randomized)
 
 
+# Arguments that may change on --resume without changing the results.
+FREE_ON_RESUME = ("out", "resume", "iterations", "workers", "no_progress", "command")
+# What runs recorded before these options existed did.
+_BEFORE_OPTION = {"inputs": "side", "finish_flights": False}
+
+
+def restore_arguments(args: argparse.Namespace, recorded: dict[str, Any],
+                      before_option: dict[str, Any] | None = None) -> None:
+    """Put a resumed run's recorded arguments back on ``args``: all but :data:`FREE_ON_RESUME`.
+
+    A resumed run continues the recorded one whatever else is passed again; an argument the run
+    did not record takes its ``before_option`` value (what it did before the option existed).
+    ``recorded["iterations"]`` becomes the new total, so that the cards record it.
+    """
+    for key, value in {**(before_option or {}), **recorded}.items():
+        if key not in FREE_ON_RESUME:
+            setattr(args, key, value)
+    recorded["iterations"] = args.iterations
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--resume", action="store_true",
-                   help="continue after the last iteration in OUT/progress.json")
+                   help="continue after the last iteration in OUT/progress.json, with the "
+                   "arguments it recorded (only --iterations, --workers and --no-progress may "
+                   "change)")
     p.add_argument("--iterations", type=int, default=6, help="DAgger iterations in all")
     p.add_argument("--episodes", type=int, default=10, help="episodes per iteration")
     p.add_argument("--sizes", type=int, nargs=2, default=[2, 32], metavar=("MIN", "MAX"),
@@ -296,13 +320,7 @@ def run(args: argparse.Namespace) -> int:
         if not progress_path.is_file():
             raise SystemExit(f"--resume: {progress_path} does not exist")
         progress = json.loads(progress_path.read_text())
-        recorded = progress["arguments"]
-        for key in ("neighbors", "risk_map", "hidden", "rounds", "greedy_radius", "action_repeat",
-                    "seed"):
-            setattr(args, key, recorded[key])
-        # Runs from before these options read "side" and learner-flown flights.
-        args.inputs = recorded.get("inputs", "side")
-        args.finish_flights = recorded.get("finish_flights", False)
+        restore_arguments(args, progress["arguments"], _BEFORE_OPTION)
     else:
         if progress_path.exists():
             raise SystemExit(f"{out} holds a run already: pass --resume, or another --out")

@@ -278,7 +278,9 @@ def test_imitate_writes_its_files_and_resumes_where_it_stopped(tmp_path):
     assert main(stopped + ["--out", str(parts)]) == 0
     with pytest.raises(SystemExit, match="--resume"):
         main(stopped + ["--out", str(parts)])
-    assert main(base + ["--out", str(parts), "--resume"]) == 0
+    # A resumed run takes every setting but the total from progress.json, whatever is passed.
+    assert main(["imitate", "--out", str(parts), "--resume", "--iterations", "2", "--workers", "1",
+                 "--no-progress", "--episodes", "5", "--hidden", "16"]) == 0
     a, card = read_gnn(whole / "model.pt")
     b, _ = read_gnn(parts / "model.pt")
     for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
