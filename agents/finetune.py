@@ -45,18 +45,19 @@ import numpy as np
 from agents.imitation import (
     DEFAULT_VALIDATION_STARTS,
     VALIDATION_STARTS,
-    episode_cost,
+    cost_of,
     parallel_map,
+    refuse,
     restore_arguments,
     training_world,
+    validation_set,
 )
 from tocc_env._io import atomic_write
 from tocc_env.scenario import Scenario
 
 PARAMS = ("last", "head", "all")
-# Validation worlds are training_world indices from here on: far above any pool, so the two never
-# share a world.
-_VALIDATION_INDEX = 1_000_000
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init", type=Path, required=True,
                    help="the GNN model to start from (a .pt with its .json card, e.g. from "
@@ -92,7 +93,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _check(args: argparse.Namespace) -> None:
     """Refuse arguments that cannot make a run, naming the argument."""
-    problems = [
+    refuse("finetune", [
         (args.iterations < 0, "--iterations must be ≥ 0"),
         (args.pairs < 1, "--pairs must be ≥ 1"),
         (not args.sigma > 0, "--sigma must be > 0"),
@@ -104,10 +105,7 @@ def _check(args: argparse.Namespace) -> None:
         (args.validation_worlds < 0, "--validation-worlds must be ≥ 0"),
         (not args.validation_horizon > 0, "--validation-horizon must be > 0"),
         (args.workers < 1, "--workers must be ≥ 1"),
-    ]
-    for bad, message in problems:
-        if bad:
-            raise SystemExit(f"tocc finetune: {message}")
+    ])
 
 
 def _config(card: dict[str, Any]) -> dict[str, Any]:
@@ -145,17 +143,9 @@ def centered_ranks(x: np.ndarray) -> np.ndarray:
     return ranks / max(len(x) - 1, 1) - 0.5
 
 
-def _cost(item: tuple[Scenario | str, int, dict[str, Any] | None, dict[str, Any]]) -> float:
-    return episode_cost(*item)
-
-
-def _validation_set(args: argparse.Namespace) -> list[tuple[Scenario, int]]:
-    from tocc_env.scenarios import paper
-    worlds = [(paper(horizon=args.validation_horizon), s)
-              for s in VALIDATION_STARTS[:args.validation_starts]]
-    return worlds + [training_world(_VALIDATION_INDEX + i, args.seed, tuple(args.sizes), 0.0,
-                                    args.validation_horizon)
-                     for i in range(args.validation_worlds)]
+def _validation_set(args: argparse.Namespace) -> list[tuple[Scenario | str, int]]:
+    return validation_set(args.validation_starts, args.validation_worlds, seed=args.seed,
+                          sizes=tuple(args.sizes), horizon=args.validation_horizon)
 
 
 def _start(args: argparse.Namespace) -> dict[str, Any]:
@@ -236,12 +226,12 @@ def _run(args: argparse.Namespace) -> int:
     with parallel_map(args.workers) as each:
 
         def validate(weights: dict[str, Any] | None) -> tuple[list[float], float | None]:
-            scores = list(each(_cost, [(w, s, weights, cfg) for w, s in validation]))
+            scores = list(each(cost_of, [(w, s, weights, cfg) for w, s in validation]))
             ratios = [h / g for h, g in zip(scores, progress["validation_greedy"])]
             return scores, (float(np.mean(ratios)) if ratios else None)
 
         if progress["initial"] is None:
-            progress["validation_greedy"] = list(each(_cost, [(w, s, None, cfg)
+            progress["validation_greedy"] = list(each(cost_of, [(w, s, None, cfg)
                                                                for w, s in validation]))
             scores, ratio = validate(net.state_dict())
             progress["initial"] = {"validation": scores, "x_greedy": ratio}
@@ -262,7 +252,7 @@ def _run(args: argparse.Namespace) -> int:
                 jobs += [(*worlds[i], _weights(net, names, theta.detach() + sign * args.sigma * e),
                           cfg) for i, e in zip(tasks, noise)]
             costs = []
-            for c in each(_cost, jobs):
+            for c in each(cost_of, jobs):
                 costs.append(c)
                 bar.update(len(costs) > len(new))
             progress["greedy_pool"].update({str(i): c for i, c in zip(new, costs)})

@@ -7,7 +7,9 @@ probability β_k = 0.5^k (the expert's own trajectories first, then more and mor
 and records at every decision the planner's action for the state the team is in: the learner is
 taught what to do where *it* goes, not only where the planner goes (Ross, Gordon and Bagnell
 2011). The network is then fitted to everything recorded so far (warm-started from the previous
-iteration), scored on validation starts of the paper's scenario against greedy, and saved.
+iteration), scored against greedy on validation starts of the paper's scenario (and, with
+``--validation-worlds W``, on W randomized worlds of the training family, the same for every
+``--seed``; the score is then the mean of the two sets' × greedy), and saved.
 
 The planner flies a robot to a plan's target over seconds, a target the learner never sees. In
 the learner's decisions those flights are left unfinished, the planner keeps the plan, and its
@@ -17,10 +19,10 @@ learner drive the others.
 
 Worlds: the randomized family with a team size drawn from ``--sizes`` (2–32), and a fraction
 ``--paper-fraction`` of episodes on the paper's scenario from random starts (seeds ≥ 100000, so
-the benchmark's held-out starts 1000–1019 and the validation starts 2000–2002 are never seen).
+the benchmark's held-out starts 1000–1019 and the validation starts 2000–2019 are never seen).
 
 Files in OUT: ``data/iter_<k>.npz`` (the recorded decisions), ``model.pt``/``.json`` (the latest
-network and its card), ``best.pt``/``.json`` (the best on the validation starts), and
+network and its card), ``best.pt``/``.json`` (the best on validation), and
 ``progress.json`` (per iteration: β, decisions, loss, validation score, wall time). Every file is
 written atomically; ``--resume`` continues after the last finished iteration, with the arguments
 it recorded (only ``--iterations``, ``--workers`` and ``--no-progress`` may change), bit-identical
@@ -50,13 +52,19 @@ from tocc_env.scenario import Scenario
 VALIDATION_STARTS = tuple(range(2000, 2020))
 DEFAULT_VALIDATION_STARTS = 3
 _TRAIN_SEED_BASE = 100_000
+# training_world indices of the validation worlds: a stream no training run reaches.
+VALIDATION_INDEX = 1_000_000
+# imitate draws its validation worlds from one stream for every training seed, so that the seeds'
+# models are scored on the same worlds; its episodes are the benchmark's 60 s.
+VALIDATION_SEED = 0
+_VALIDATION_HORIZON = 60.0
 _TRAIN_SIDE = 100.0   # m: the side of every training world (the paper's and the randomized)
 
 
 # Arguments that may change on --resume without changing the results.
 FREE_ON_RESUME = ("out", "resume", "iterations", "workers", "no_progress", "command")
 # What runs recorded before these options existed did.
-_BEFORE_OPTION = {"inputs": "side", "finish_flights": False}
+_BEFORE_OPTION = {"inputs": "side", "finish_flights": False, "validation_worlds": 0}
 
 
 def restore_arguments(args: argparse.Namespace, recorded: dict[str, Any],
@@ -113,8 +121,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"paper starts 2000, 2001, … to score each iteration on, 0–"
                    f"{len(VALIDATION_STARTS)} (0: none, and no best.pt; default "
                    f"{DEFAULT_VALIDATION_STARTS})")
+    p.add_argument("--validation-worlds", type=int, default=0, metavar="W",
+                   help="randomized worlds of the training family (--sizes robots, the same "
+                   "worlds for every --seed) to score each iteration on as well; the score is "
+                   "then the mean of the paper starts' and the worlds' × greedy (default 0)")
     p.add_argument("--workers", type=int, default=2, help="processes for the rollouts")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def refuse(command: str, problems: list[tuple[bool, str]]) -> None:
+    """Exit with the first message whose condition holds, naming the command."""
+    for bad, message in problems:
+        if bad:
+            raise SystemExit(f"tocc {command}: {message}")
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Refuse arguments that cannot make a run, naming the argument."""
+    refuse("imitate", [
+        (args.iterations < 0, "--iterations must be ≥ 0"),
+        (args.episodes < 1, "--episodes must be ≥ 1"),
+        (not 1 <= args.sizes[0] <= args.sizes[1], "--sizes needs 1 ≤ MIN ≤ MAX"),
+        (not 0.0 <= args.paper_fraction <= 1.0, "--paper-fraction must be in [0, 1]"),
+        (not args.horizon > 0, "--horizon must be > 0"),
+        (args.action_repeat < 1, "--action-repeat must be ≥ 1"),
+        (args.epochs < 1, "--epochs must be ≥ 1"),
+        (args.batch < 1, "--batch must be ≥ 1"),
+        (args.threads < 1, "--threads must be ≥ 1"),
+        (not args.lr > 0, "--lr must be > 0"),
+        (args.validation_worlds < 0, "--validation-worlds must be ≥ 0"),
+        (args.workers < 1, "--workers must be ≥ 1"),
+    ])
 
 
 @dataclass(frozen=True)
@@ -290,10 +327,35 @@ def episode_cost(world: Scenario | str, start: int, weights: dict[str, Any] | No
     return run_episode(env, policy, seed=start).mean_time_cost
 
 
-def _score(item: tuple[int, dict[str, Any] | None, dict[str, Any]]) -> float:
-    """Episode-mean H_t of greedy (no weights) or the learner on a paper start."""
-    start, weights, cfg = item
-    return episode_cost("paper", start, weights, cfg)
+def cost_of(item: tuple[Scenario | str, int, dict[str, Any] | None, dict[str, Any]]) -> float:
+    """:func:`episode_cost` of one ``(world, start, weights, config)`` job (for ``map``)."""
+    return episode_cost(*item)
+
+
+def validation_set(starts: int, worlds: int, *, seed: int, sizes: tuple[int, int],
+                   horizon: float) -> list[tuple[Scenario | str, int]]:
+    """The first ``starts`` paper validation starts, then ``worlds`` randomized worlds of the
+    training family drawn from their own stream (indices no training run reaches, never a
+    held-out seed ≥ 10000), all ``horizon`` s long."""
+    from tocc_env.scenarios import paper
+    return ([(paper(horizon=horizon), s) for s in VALIDATION_STARTS[:starts]]
+            + [training_world(VALIDATION_INDEX + i, seed, sizes, 0.0, horizon)
+               for i in range(worlds)])
+
+
+def validation_ratios(scores: list[float], greedy: list[float], n_paper: int) -> dict[str, float]:
+    """× greedy on the validation set: ``paper`` (Σ H̄_t / Σ greedy's over the paper starts),
+    ``worlds`` (the mean of H̄_t / greedy's over the worlds, so that 2 and 32 robots weigh alike)
+    and ``x_greedy``, the mean of the two (either one where the other set is empty)."""
+    h, g = np.asarray(scores, float), np.asarray(greedy, float)
+    parts = {}
+    if n_paper:
+        parts["paper"] = float(h[:n_paper].sum() / g[:n_paper].sum())
+    if len(h) > n_paper:
+        parts["worlds"] = float(np.mean(h[n_paper:] / g[n_paper:]))
+    if parts:
+        parts["x_greedy"] = float(np.mean(list(parts.values())))
+    return parts
 
 
 @contextlib.contextmanager
@@ -327,6 +389,7 @@ def run(args: argparse.Namespace) -> int:
         progress = {"arguments": {k: (str(v) if isinstance(v, Path) else v)
                                   for k, v in vars(args).items() if k != "func"},
                     "iterations": [], "greedy": None}
+    _check(args)
     cfg = _config(args)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -342,9 +405,11 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=args.iterations * args.episodes, initial=done * args.episodes,
                desc="imitate", unit="episode", disable=args.no_progress)
     with parallel_map(args.workers) as each:
-        starts = VALIDATION_STARTS[:args.validation_starts]
+        validation = validation_set(args.validation_starts, args.validation_worlds,
+                                    seed=VALIDATION_SEED, sizes=tuple(args.sizes),
+                                    horizon=_VALIDATION_HORIZON)
         if progress["greedy"] is None:
-            progress["greedy"] = list(each(_score, [(s, None, cfg) for s in starts]))
+            progress["greedy"] = list(each(cost_of, [(w, s, None, cfg) for w, s in validation]))
         for k in range(done, args.iterations):
             t0 = time.perf_counter()
             beta = 0.5 ** k
@@ -365,11 +430,15 @@ def run(args: argparse.Namespace) -> int:
             loss = fit(net, data, epochs=args.epochs, batch=args.batch, lr=args.lr,
                        seed=args.seed + k)
             weights = {n: t.clone() for n, t in net.state_dict().items()}
-            scores = list(each(_score, [(s, weights, cfg) for s in starts]))
-            ratio = float(np.sum(scores) / np.sum(progress["greedy"])) if starts else None
+            scores = list(each(cost_of, [(w, s, weights, cfg) for w, s in validation]))
+            ratios = validation_ratios(scores, progress["greedy"], args.validation_starts)
+            ratio = ratios.get("x_greedy")
             record = {"iteration": k, "beta": beta, "decisions": len(data),
                       "loss": loss, "validation": scores, "x_greedy": ratio,
                       "wall_s": time.perf_counter() - t0}
+            if args.validation_worlds:
+                record |= {"x_greedy_paper": ratios.get("paper"),
+                           "x_greedy_worlds": ratios["worlds"]}
             card = {"training": {"recipe": "DAgger from the planner", "iterations": k + 1,
                                  "arguments": progress["arguments"],
                                  "validation_x_greedy": ratio}}

@@ -17,7 +17,7 @@ from agents.benchmark_run import observation_options
 from agents.checkpoints import ModelLoadError, load_checkpoint
 from agents.gnn import CoverageGNN, neighbour_graph
 from agents.gnn_policy import load_gnn, read_gnn, save_gnn
-from agents.imitation import Decisions, fit
+from agents.imitation import Decisions, fit, training_world, validation_ratios, validation_set
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import TOCCParallelEnv
 from tocc_env.scenarios import paper, randomized
@@ -291,6 +291,66 @@ def test_imitate_writes_its_files_and_resumes_where_it_stopped(tmp_path):
     assert progress["iterations"][1]["decisions"] > progress["iterations"][0]["decisions"] > 0
     assert card["training"]["iterations"] == 2
     assert sorted(p.name for p in (whole / "data").iterdir()) == ["iter_0.npz", "iter_1.npz"]
+
+
+@given(st.lists(st.floats(1.0, 1e5), min_size=2, max_size=8), st.integers(0, 8),
+       st.floats(0.5, 2.0))
+def test_validation_ratios_weigh_the_paper_and_the_worlds_alike(greedy, n_paper, c):
+    n_paper = min(n_paper, len(greedy))
+    parts = validation_ratios([c * g for g in greedy], greedy, n_paper)
+    # A learner c times greedy's cost everywhere scores c on every set and in all.
+    assert parts["x_greedy"] == pytest.approx(c)
+    assert ("paper" in parts) == (n_paper > 0)
+    assert ("worlds" in parts) == (n_paper < len(greedy))
+    # The worlds' score is a mean of ratios: one world 2× worse moves it by 1/len, whatever
+    # its size.
+    if n_paper < len(greedy):
+        worse = [c * g for g in greedy]
+        worse[-1] *= 2
+        shift = validation_ratios(worse, greedy, n_paper)["worlds"] - parts["worlds"]
+        assert shift == pytest.approx(c / (len(greedy) - n_paper))
+    assert validation_ratios([], [], 0) == {}
+
+
+def test_validation_worlds_are_of_the_training_family_and_never_trained_on():
+    paper_part = validation_set(2, 0, seed=0, sizes=(2, 32), horizon=60.0)
+    assert [s for _, s in paper_part] == [2000, 2001]
+    worlds = validation_set(0, 6, seed=0, sizes=(3, 5), horizon=7.0)
+    assert all(3 <= w.n_robots <= 5 and w.horizon == 7.0 for w, _ in worlds)
+    train_starts = {training_world(i, seed, (3, 5), 0.0, 7.0)[1] for i in range(2000)
+                    for seed in range(4)}
+    assert not train_starts & {s for _, s in worlds}
+
+
+def test_imitate_scores_every_seed_on_the_same_validation_worlds(tmp_path):
+    from agents.cli import main
+    base = ["imitate", "--iterations", "1", "--episodes", "1", "--horizon", "0.3", "--epochs",
+            "1", "--workers", "1", "--no-progress", "--sizes", "2", "3", "--neighbors", "3",
+            "--risk-map", "2", "--hidden", "8", "--validation-starts", "0",
+            "--validation-worlds", "2"]
+    runs = []
+    for seed in (1, 2):
+        assert main(base + ["--seed", str(seed), "--out", str(tmp_path / str(seed))]) == 0
+        runs.append(json.loads((tmp_path / str(seed) / "progress.json").read_text()))
+    assert runs[0]["greedy"] == runs[1]["greedy"] and len(runs[0]["greedy"]) == 2
+    record = runs[0]["iterations"][0]
+    ratios = np.divide(record["validation"], runs[0]["greedy"])
+    assert record["x_greedy"] == pytest.approx(np.mean(ratios))
+    assert record["x_greedy_worlds"] == record["x_greedy"] and record["x_greedy_paper"] is None
+    assert (tmp_path / "1" / "best.pt").is_file()
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--episodes", "0", "--episodes must be ≥ 1"),
+    ("--validation-worlds", "-1", "--validation-worlds must be ≥ 0"),
+    ("--paper-fraction", "1.5", r"--paper-fraction must be in \[0, 1\]"),
+    ("--lr", "0", "--lr must be > 0"),
+])
+def test_imitate_refuses_arguments_that_cannot_make_a_run(tmp_path, flag, value, message):
+    from agents.cli import main
+    with pytest.raises(SystemExit, match=message):
+        main(["imitate", "--out", str(tmp_path / "run"), flag, value])
+    assert not (tmp_path / "run").exists()
 
 
 def test_shipped_agent_is_deterministic():
