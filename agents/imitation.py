@@ -119,8 +119,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--validation-starts", type=int, default=DEFAULT_VALIDATION_STARTS,
                    choices=range(len(VALIDATION_STARTS) + 1), metavar="K",
                    help=f"paper starts 2000, 2001, … to score each iteration on, 0–"
-                   f"{len(VALIDATION_STARTS)} (0: none, and no best.pt; default "
-                   f"{DEFAULT_VALIDATION_STARTS})")
+                   f"{len(VALIDATION_STARTS)} (0: none, and no best.pt without "
+                   f"--validation-worlds; default {DEFAULT_VALIDATION_STARTS})")
     p.add_argument("--validation-worlds", type=int, default=0, metavar="W",
                    help="randomized worlds of the training family (--sizes robots, the same "
                    "worlds for every --seed) to score each iteration on as well; the score is "
