@@ -12,6 +12,8 @@ import json
 import math
 import os
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -139,7 +141,16 @@ def _warm_up() -> None:
     env.step(StillPolicy(env.scenario)(obs))
 
 
+def _exit_with(parent: int) -> None:
+    # A pool worker blocks on a queue whose pipe it holds both ends of, so it never sees a parent
+    # that was killed: it would wait, orphaned, until the machine stops.
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
+
+
 def init_worker() -> None:
+    threading.Thread(target=_exit_with, args=(os.getppid(),), daemon=True).start()
     # Workers already split the cores between them: one thread each for numba and for torch (which
     # reads OMP_NUM_THREADS when an agent first imports it).
     os.environ["OMP_NUM_THREADS"] = "1"

@@ -253,3 +253,59 @@ def test_randomized_scenarios_with_a_team_size():
     for bad in ("randomized-10002-n0", "randomized-10002-32", "randomized--n4"):
         with pytest.raises(ValueError, match="randomized-<seed>-n<N>|at least 1 robot"):
             benchmark.scenario_by_name(bad)
+
+
+_POOL_SCRIPT = '''
+import os, sys, time
+from agents.imitation import parallel_map
+
+def worker_pid(_):
+    return os.getpid()
+
+if __name__ == "__main__":
+    with parallel_map(2) as each:
+        print(*set(each(worker_pid, range(8))), flush=True)
+        time.sleep(120)
+'''
+
+
+def test_pool_workers_exit_when_their_parent_is_killed(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    script = tmp_path / "pool.py"
+    script.write_text(_POOL_SCRIPT)
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                              env=env, cwd=tmp_path)
+    try:
+        pids = [int(p) for p in parent.stdout.readline().split()]
+        assert pids and parent.pid not in pids
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 20
+        alive = pids
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.2)
+            alive = [p for p in pids if _running(p)]
+        assert not alive, f"workers {alive} outlived their killed parent"
+    finally:
+        parent.kill()
+
+
+def _running(pid: int) -> bool:
+    import os
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie has exited; only its parent (here init) has not reaped it yet.
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ", 1)[1][0] != "Z"
+    except FileNotFoundError:
+        return False
