@@ -1,12 +1,19 @@
 """``tocc benchmark`` on a tiny grid of cells: files, row keys, reuse of finished cells, atomicity,
-loud errors for names that do not exist, and checkpoints behind ``--trust-checkpoints``."""
+loud errors for names that do not exist, checkpoints behind ``--trust-checkpoints``, and pool
+workers that do not outlive their parent."""
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 import zipfile
+from pathlib import Path
 
 import pytest
 
@@ -270,12 +277,6 @@ if __name__ == "__main__":
 
 
 def test_pool_workers_exit_when_their_parent_is_killed(tmp_path):
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
     script = tmp_path / "pool.py"
     script.write_text(_POOL_SCRIPT)
     root = Path(__file__).resolve().parents[1]
@@ -298,7 +299,6 @@ def test_pool_workers_exit_when_their_parent_is_killed(tmp_path):
 
 
 def _running(pid: int) -> bool:
-    import os
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
