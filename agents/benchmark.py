@@ -148,7 +148,7 @@ def _write_report(result: BenchmarkResult, cells: Sequence[Cell], out: Path, *,
 
 
 # ---- command line ------------------------------------------------------------------------------
-def _positive(kind: type) -> Callable[[str], Any]:
+def positive_arg(kind: type) -> Callable[[str], Any]:
     def parse(text: str) -> Any:
         value = kind(text)
         if value <= 0:
@@ -165,7 +165,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trust-checkpoints", action="store_true",
                         help="allow --policies to load checkpoint files; loading one can run code "
                         "stored in it, so only pass this for files you trust")
-    parser.add_argument("--episodes", type=_positive(int), default=DEFAULT_EPISODES,
+    parser.add_argument("--episodes", type=positive_arg(int), default=DEFAULT_EPISODES,
                         help=f"start seeds 0..E-1 per scenario (default {DEFAULT_EPISODES})")
     parser.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                         help="explicit start seeds (overrides --episodes)")
@@ -184,9 +184,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--accident-rate", type=float, default=DEFAULT_ACCIDENT_RATE, metavar="R",
                         help="accidents per second in the response-time episodes; 0 skips them "
                         f"(default {DEFAULT_ACCIDENT_RATE})")
-    parser.add_argument("--horizon", type=_positive(float), metavar="S",
+    parser.add_argument("--horizon", type=positive_arg(float), metavar="S",
                         help="override every scenario's episode length, s (quick runs)")
-    parser.add_argument("--workers", type=_positive(int), default=min(2, os.cpu_count() or 1),
+    parser.add_argument("--workers", type=positive_arg(int), default=min(2, os.cpu_count() or 1),
                         help="episodes run in parallel processes (default: min(2, cores))")
     parser.add_argument("--out", default=DEFAULT_OUT,
                         help=f"output folder; finished cells there are reused (default {DEFAULT_OUT})")

@@ -16,6 +16,7 @@ COMMANDS = {
     "benchmark": ("agents.benchmark", "benchmark every policy on the paper's and held-out scenarios"),
     "imitate": ("agents.imitation", "DAgger from the planner into the GNN agent (any team size)"),
     "finetune": ("agents.finetune", "evolution strategies on the team reward, from a GNN model"),
+    "room": ("agents.room", "where the room to learn is: H_t above the best configurations found"),
     "train-rllib": ("agents.rllib_train", "distributed PPO with RLlib (Ray; the 'distributed' extra)"),
     "docs-figures": ("agents.docs_figures", "make the documentation site's figures (docs/figures)"),
 }
