@@ -198,6 +198,9 @@ def _check(args: argparse.Namespace) -> list[tuple[str, int]]:
         if scenario.geodesic:
             raise ValueError(f"scenario {name!r} has obstacles or a non-convex area; tocc room "
                              "measures convex scenarios only (paper, randomized-<seed>[-n<N>])")
+        if scenario.may_fail:
+            raise ValueError(f"scenario {name!r} has robot failures; tocc room compares whole "
+                             "teams, so it measures scenarios without failures only")
     return [(name, seed) for name in args.scenarios for seed in args.seeds]
 
 

@@ -106,6 +106,7 @@ def test_the_command_writes_its_files_and_reuses_its_rows(tmp_path, capsys) -> N
 @pytest.mark.parametrize(("extra", "message"), [
     (["--policy", "gredy"], "gredy"),
     (["--scenarios", "warehouse"], "convex scenarios only"),
+    (["--scenarios", "paper+fail5"], "failures"),
     (["--restarts", "-1"], "--restarts"),
     (["--seeds", "1", "1"], "distinct"),
 ])
