@@ -27,6 +27,7 @@ optima would have to follow geodesic descent points.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import sys
@@ -155,10 +156,10 @@ def room_figure(rows: Sequence[dict[str, Any]], path: Path) -> None:
            title="Room left at each instant (density frozen, robots teleported)")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
+    write_atomic(path, buf.getvalue())
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
