@@ -97,17 +97,24 @@ def room_row(job: tuple[str, int, dict[str, Any]]) -> dict[str, Any]:
 
 
 def _sums(rows: Sequence[dict[str, Any]], settled: float) -> dict[str, float]:
+    """``{part}_{series}`` sums over the rows, for the parts all / early / late of each episode
+    and the series policy / basin / best."""
     out: dict[str, float] = {}
-    for part in ("all", "early", "late"):
-        for key in ("policy", "basin", "best"):
-            total = 0.0
-            for r in rows:
-                t = np.asarray(r["time"])
-                keep = {"all": t >= 0, "early": t < settled, "late": t >= settled}[part]
+    for r in rows:
+        t = np.asarray(r["time"])
+        for part, keep in (("all", t >= 0), ("early", t < settled), ("late", t >= settled)):
+            for key in ("policy", "basin", "best"):
                 # The part's share of the samples: the parts of an episode add up to it.
-                total += float(np.asarray(r[f"{key}_time_cost"])[keep].sum()) / len(t)
-            out[f"{part}_{key}"] = total
+                value = float(np.asarray(r[f"{key}_time_cost"])[keep].sum()) / len(t)
+                out[f"{part}_{key}"] = out.get(f"{part}_{key}", 0.0) + value
     return out
+
+
+def _by_scenario(rows: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(r["scenario"], []).append(r)
+    return groups
 
 
 def _ratio(a: float, b: float) -> str:
@@ -122,10 +129,7 @@ def room_table(rows: Sequence[dict[str, Any]], settled: float) -> str:
     head = (f"| scenario | robots | starts | {policy}: mean H_t (Σ) | basin optimum ×{policy} "
             f"| best found ×{policy} | best ×, t < {settled:g} s | best ×, t ≥ {settled:g} s |")
     lines = [head, "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(r["scenario"], []).append(r)
-    for label, part in [*groups.items(), ("**all**", list(rows))]:
+    for label, part in [*_by_scenario(rows).items(), ("**all**", list(rows))]:
         s = _sums(part, settled)
         robots = ("" if label == "**all**" else str(part[0]["n_robots"]))
         mean = sum(r["mean_time_cost"] for r in part)
@@ -143,10 +147,7 @@ def room_figure(rows: Sequence[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7.5, 4.0), dpi=120)
-    groups: dict[str, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault(r["scenario"], []).append(r)
-    for name, part in groups.items():
+    for name, part in _by_scenario(rows).items():
         n = min(len(r["time"]) for r in part)
         best = np.sum([r["best_time_cost"][:n] for r in part], axis=0)
         own = np.sum([r["policy_time_cost"][:n] for r in part], axis=0)
