@@ -42,7 +42,7 @@ import numpy as np
 from agents.benchmark import positive_arg
 from agents.benchmark_cells import build_policy, check_policy_names, scenario_by_name
 from agents.benchmark_run import execute, load_rows, write_atomic
-from tocc_env.partition import partition_batch
+from tocc_env.partition import lloyd_batch, partition_batch
 from tocc_env.scenario import Scenario
 
 DEFAULT_OUT = "results/room"
@@ -59,9 +59,7 @@ def lloyd_optima(scenario: Scenario, starts: np.ndarray, t: float, iterations: i
     grid = scenario.risk.grid(t)
     dens = np.ascontiguousarray(np.broadcast_to(grid, (len(starts), *grid.shape)))
     speeds = np.broadcast_to(scenario.speeds_array, starts.shape[:2]).copy()
-    x = starts.copy()
-    for _ in range(iterations):
-        x = partition_batch(x, speeds, dens, scenario.side).centroid
+    x = lloyd_batch(starts, speeds, dens, scenario.side, iterations)
     return x, partition_batch(x, speeds, dens, scenario.side).time_cost
 
 

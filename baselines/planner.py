@@ -13,7 +13,7 @@ from scipy.optimize import linear_sum_assignment
 from baselines._local import LocalController
 from tocc_env.geodesic import descent_points, geodesic_partition
 from tocc_env.observation import ObservationLayout
-from tocc_env.partition import partition_batch
+from tocc_env.partition import lloyd_batch, partition_batch
 from tocc_env.risk import RiskField
 from tocc_env.scenario import Scenario
 
@@ -242,11 +242,13 @@ class PlannerController(LocalController):
 
     def _lloyd(self, starts: np.ndarray, grid: np.ndarray, iterations: int | None = None
                ) -> np.ndarray:
-        b = len(starts)
-        dens = np.broadcast_to(grid, (b, *grid.shape))
-        dens = np.ascontiguousarray(dens)
-        x = starts.copy()
-        for _ in range(iterations or self.lloyd_iterations):
+        dens = np.ascontiguousarray(np.broadcast_to(grid, (len(starts), *grid.shape)))
+        iterations = iterations or self.lloyd_iterations
+        if self._walls is None:
+            return lloyd_batch(starts, np.broadcast_to(self._speeds, starts.shape[:2]).copy(),
+                               dens, self.scenario.side, iterations)
+        x = starts.copy()   # with obstacles: toward the descent points, sliding along walls
+        for _ in range(iterations):
             x = self._moved(x, self._cells(x, dens)[1])
         return x
 

@@ -646,3 +646,34 @@ def test_float32_speed_range_edges_are_accepted():
     a = partition(GOOD[0], spd, GOOD[2], 100.0)
     b = partition(GOOD[0], spd, GOOD[2], 100.0, precision="float32")
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(1, 10), st.integers(2, 40), st.integers(1, 3), st.integers(0, 2**32 - 1))
+def test_lloyd_batch_only_lowers_the_time_cost(N, n, B, seed):
+    """Each step of the generalized Lloyd map lowers H_t on the grid or leaves it, for every team
+    of the batch, and the batch is the teams stepped one at a time."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0.0, 100.0, (B, N, 2))
+    speeds = rng.uniform(5.0, 15.0, (B, N))
+    dens = rng.uniform(0, 1, (B, n, n)) * (rng.uniform(0, 1, (B, n, n)) < 0.5)
+    before = partition_batch(x, speeds, dens, 100.0).time_cost
+    for _ in range(4):
+        x_next = part.lloyd_batch(x, speeds, dens, 100.0, 1)
+        after = partition_batch(x_next, speeds, dens, 100.0).time_cost
+        assert np.all(after <= before * (1 + 1e-12) + 1e-12)
+        x, before = x_next, after
+    for b in range(B):
+        one = part.lloyd_batch(x[b:b + 1], speeds[b:b + 1], dens[b:b + 1], 100.0, 3)
+        np.testing.assert_array_equal(one[0], part.lloyd_batch(x, speeds, dens, 100.0, 3)[b])
+
+
+def test_lloyd_batch_refuses_a_bad_iteration_count_and_copies_at_zero():
+    x = np.array([[[10.0, 20.0], [70.0, 60.0]]])
+    args = (np.array([[1.0, 2.0]]), np.ones((1, 8, 8)), 100.0)
+    out = part.lloyd_batch(x, *args, 0)
+    np.testing.assert_array_equal(out, x)
+    assert out is not x
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="iterations"):
+            part.lloyd_batch(x, *args, bad)

@@ -48,7 +48,8 @@ import numpy as np
 from numba import njit, prange
 from numba.extending import overload
 
-__all__ = ["BatchCellStats", "CellStats", "partition", "partition_batch", "partition_numpy"]
+__all__ = ["BatchCellStats", "CellStats", "lloyd_batch", "partition", "partition_batch",
+           "partition_numpy"]
 
 _TILE = 16  # cells per tile side; a chunk (unit of parallel work and of reduction) is a tile row
 # From this many candidates a tile's owners are found by a scan of its labels, so the masked sums
@@ -959,6 +960,24 @@ def partition_batch(positions: np.ndarray, speeds: np.ndarray, densities: np.nda
         raise ValueError(_message(int(codes[b]), f"[{b}]", "densities"))
     return BatchCellStats(mass, cen, cost, adj, marg if marginal else None,
                           lab if labels else None)
+
+
+def lloyd_batch(positions: np.ndarray, speeds: np.ndarray, densities: np.ndarray, side: float,
+                iterations: int) -> np.ndarray:
+    """B teams (B, N, 2) after ``iterations`` steps of the generalized Lloyd map p ← C(p), each
+    robot to the centroid of its own generalized Voronoi cell (:func:`partition_batch`, the
+    densities (B, n, n) held fixed).
+
+    Each step can only lower H_t on the grid: the centroid minimizes the own cell's cost for the
+    cell as it is, and re-partitioning then gives every point its fastest robot. So from any
+    start it descends to a local optimum of H_t, the one of the start's basin.
+    """
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"iterations must be an integer ≥ 0, got {iterations!r}")
+    x = np.array(positions, dtype=float)
+    for _ in range(iterations):
+        x = partition_batch(x, speeds, densities, side).centroid
+    return x
 
 
 def partition_numpy(positions: np.ndarray, speeds: np.ndarray, density: np.ndarray, side: float,
