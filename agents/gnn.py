@@ -131,6 +131,20 @@ class CoverageGNN(nn.Module):
 
     def forward(self, obs: torch.Tensor, sources: torch.Tensor, targets: torch.Tensor
                 ) -> torch.Tensor:
+        h = self.embed(obs, sources, targets)
+        if self.greedy_radius is None:
+            return torch.tanh(self.head(h))
+        offset = obs[:, self._offset]
+        reach = offset.norm(dim=1, keepdim=True).clamp_min(self.greedy_radius)
+        return offset / reach + 2.0 * torch.tanh(self.head(h))
+
+    def loss(self, output: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """What ``tocc imitate`` fits: the mean squared error to the planner's actions."""
+        return nn.functional.mse_loss(output, labels)
+
+    def embed(self, obs: torch.Tensor, sources: torch.Tensor, targets: torch.Tensor
+              ) -> torch.Tensor:
+        """(N, hidden) node states after the encoder and the rounds of messages."""
         x, ell = self.read(obs)
         h = self.encode((x - self.mean) / self.std)
         pos, speed = obs[:, self._position], obs[:, self._speed]
@@ -145,8 +159,43 @@ class CoverageGNN(nn.Module):
             top = torch.zeros_like(h).scatter_reduce_(0, targets[:, None].expand_as(m), m, "amax",
                                                       include_self=False)
             h = h + update(torch.cat([h, mean, top], dim=1))
-        if self.greedy_radius is None:
-            return torch.tanh(self.head(h))
-        offset = obs[:, self._offset]
-        reach = offset.norm(dim=1, keepdim=True).clamp_min(self.greedy_radius)
-        return offset / reach + 2.0 * torch.tanh(self.head(h))
+        return h
+
+
+class RelocationGNN(CoverageGNN):
+    """Observation block (N, D) and neighbour graph → (N, M²) predicted relocation gains.
+
+    The body of :class:`CoverageGNN` (``inputs`` as there); the head scores, for each robot, the
+    M² centres of its ``risk_map`` blocks (:meth:`~tocc_env.observation.ObservationLayout.
+    map_centres`): the predicted relative gain in H_t of flying there alone, the rest of the team
+    greedy, in percent (×``GAIN_SCALE``). It is fitted to the planner's
+    :meth:`~baselines.PlannerController.relocation_gains`, which are a function of the state
+    (not of which of many alike plans a search drew), so unlike a target they can be learned;
+    :class:`~agents.gnn_policy.RelocationPolicy` acts on them.
+    """
+
+    GAIN_SCALE = 100.0
+    # Gains below this are all "stay": clipped there, so the fit spends itself near the top,
+    # and the few places worth flying to weigh ``TOP_WEIGHT`` times more.
+    FLOOR = -0.05
+    TOP_WEIGHT = 10.0
+
+    def __init__(self, layout: ObservationLayout, *, hidden: int = 64, rounds: int = 2,
+                 inputs: str = "local"):
+        if not layout.risk_map:
+            raise ValueError("RelocationGNN scores the blocks of the risk map: its layout "
+                             "needs risk_map > 0")
+        super().__init__(layout, hidden=hidden, rounds=rounds, greedy_radius=None, inputs=inputs)
+        self.head = _mlp([hidden, hidden, layout.risk_map ** 2])
+
+    def forward(self, obs: torch.Tensor, sources: torch.Tensor, targets: torch.Tensor
+                ) -> torch.Tensor:
+        return self.head(self.embed(obs, sources, targets))
+
+    def loss(self, output: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Weighted squared error to the gains (NaN: a centre outside the area, not scored),
+        clipped below at ``FLOOR``, the positive ones ``TOP_WEIGHT`` times heavier."""
+        valid = ~torch.isnan(labels)
+        y = torch.nan_to_num(labels, nan=self.FLOOR).clamp_min(self.FLOOR) * self.GAIN_SCALE
+        w = valid.to(output.dtype) * (1.0 + self.TOP_WEIGHT * (y > 0).to(output.dtype))
+        return (w * (output - y) ** 2).sum() / w.sum().clamp_min(1.0)

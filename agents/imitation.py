@@ -17,6 +17,13 @@ labels say "fly" for about half of the robot-decisions against a tenth in its ow
 ``--finish-flights`` lets the planner fly the robots it has sent until they arrive, and the
 learner drive the others.
 
+``--head relocation`` trains a :class:`~agents.gnn.RelocationGNN` instead, acted on by a
+:class:`~agents.gnn_policy.RelocationPolicy`: every ``--replan-period`` s the planner's
+:meth:`~baselines.PlannerController.relocation_gains` of every robot and every centre of its
+risk map's blocks (fly there alone, the rest greedy) are recorded at the state the team is in,
+and the team's single best relocation (when it gains more than ``--threshold``) is the
+teacher's decision, taken with probability β; the network is fitted to the gains.
+
 Worlds: the randomized family with a team size drawn from ``--sizes`` (2–32), and a fraction
 ``--paper-fraction`` of episodes on the paper's scenario from random starts (seeds ≥ 100000, so
 the benchmark's held-out starts 1000–1019 and the validation starts 2000–2019 are never seen).
@@ -64,7 +71,8 @@ _TRAIN_SIDE = 100.0   # m: the side of every training world (the paper's and the
 # Arguments that may change on --resume without changing the results.
 FREE_ON_RESUME = ("out", "resume", "iterations", "workers", "no_progress", "command")
 # What runs recorded before these options existed did.
-_BEFORE_OPTION = {"inputs": "side", "finish_flights": False, "validation_worlds": 0}
+_BEFORE_OPTION = {"inputs": "side", "finish_flights": False, "validation_worlds": 0,
+                  "head": "action", "threshold": 0.01, "replan_period": 2.0, "label_robots": 8}
 
 
 def restore_arguments(args: argparse.Namespace, recorded: dict[str, Any],
@@ -111,6 +119,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--finish-flights", action="store_true",
                    help="in the learner's decisions, let the planner fly the robots it has sent "
                    "to a target until they reach it (the learner drives the others)")
+    p.add_argument("--head", choices=("action", "relocation"), default="action",
+                   help="what the network learns: the planner's action at every decision "
+                   "(action), or the gain of relocating each robot to each block of its risk "
+                   "map, acted on every --replan-period s (relocation)")
+    p.add_argument("--threshold", type=float, default=0.01,
+                   help="--head relocation: the least gain (a fraction of H_t) a robot leaves "
+                   "greedy for, the teacher's and the shipped policy's")
+    p.add_argument("--replan-period", type=float, default=2.0,
+                   help="--head relocation: s between relocation decisions")
+    p.add_argument("--label-robots", type=int, default=8,
+                   help="--head relocation: robots the planner scores at each plan moment, "
+                   "drawn at random in larger teams (each costs a simulated window per block)")
     p.add_argument("--epochs", type=int, default=4, help="passes over the data per iteration")
     p.add_argument("--batch", type=int, default=64, help="teams per gradient step")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the fitting")
@@ -150,6 +170,15 @@ def _check(args: argparse.Namespace) -> None:
         (args.threads < 1, "--threads must be ≥ 1"),
         (not args.lr > 0, "--lr must be > 0"),
         (args.validation_worlds < 0, "--validation-worlds must be ≥ 0"),
+        (args.head == "relocation" and args.risk_map < 1,
+         "--head relocation scores the blocks of the risk map: it needs --risk-map ≥ 1"),
+        (args.head == "relocation" and args.finish_flights,
+         "--finish-flights is for --head action (a relocation's flight is the learner's own)"),
+        (args.head == "relocation" and not args.greedy_radius > 0,
+         "--head relocation needs --greedy-radius > 0 (the radius at which a flight ends)"),
+        (not (np.isfinite(args.threshold) and args.threshold >= 0), "--threshold must be ≥ 0"),
+        (not args.replan_period > 0, "--replan-period must be > 0"),
+        (args.label_robots < 1, "--label-robots must be ≥ 1"),
         (args.workers < 1, "--workers must be ≥ 1"),
     ])
 
@@ -179,21 +208,37 @@ def training_world(index: int, seed: int, sizes: tuple[int, int], paper_fraction
 
 
 def _net(config: dict[str, Any], weights: dict[str, Any] | None):
-    from agents.gnn import CoverageGNN
+    from agents.gnn import CoverageGNN, RelocationGNN
     from tocc_env.observation import ObservationLayout
-    net = CoverageGNN(ObservationLayout(n_neighbors=config["neighbors"],
-                                        risk_map=config["risk_map"]),
-                      hidden=config["hidden"], rounds=config["rounds"],
-                      greedy_radius=config["greedy_radius"],
-                      inputs=config.get("inputs", "side"))
+    layout = ObservationLayout(n_neighbors=config["neighbors"], risk_map=config["risk_map"])
+    if config.get("head") == "relocation":
+        net = RelocationGNN(layout, hidden=config["hidden"], rounds=config["rounds"],
+                            inputs=config["inputs"])
+    else:
+        net = CoverageGNN(layout, hidden=config["hidden"], rounds=config["rounds"],
+                          greedy_radius=config["greedy_radius"],
+                          inputs=config.get("inputs", "side"))
     if weights is not None:
         net.load_state_dict(weights)
     return net
 
 
+def _policy(config: dict[str, Any], net: Any, scenario: Scenario):
+    """The learner's policy for ``net`` (of ``config``) in ``scenario``."""
+    from agents.gnn_policy import GNNPolicy, RelocationPolicy
+    if config.get("head") == "relocation":
+        return RelocationPolicy(net, scenario, action_repeat=config["repeat"],
+                                threshold=config["threshold"],
+                                replan_period=config["replan_period"], radius=config["radius"])
+    return GNNPolicy(net, scenario, action_repeat=config["repeat"])
+
+
 def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """One DAgger episode: (observation blocks, the planner's actions there)."""
+    """One DAgger episode: (observation blocks, the planner's actions there), or with the
+    relocation head (the blocks at the plan moments, the planner's relocation gains there)."""
     import torch
+    if job.config.get("head") == "relocation":
+        return _relocation_rollout(job)
 
     from agents.gnn_policy import GNNPolicy
     from agents.trained_policy import CentroidVelocity
@@ -236,10 +281,48 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return blocks, labels
 
 
+def _relocation_rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    import torch
+
+    from agents.gnn_policy import RelocationPolicy
+    from baselines import make_policy
+    from tocc_env.parallel_env import TOCCParallelEnv
+    from tocc_env.rollout import run_episode
+    torch.set_num_threads(1)
+    cfg = job.config
+    env = TOCCParallelEnv(job.world, n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
+    teacher = make_policy("planner", env.scenario, layout=env.layout)
+    rng = np.random.default_rng(job.rng_seed)
+    blocks: list[np.ndarray] = []
+    labels: list[np.ndarray] = []
+
+    class Taught(RelocationPolicy):
+        """The learner, its states labelled by the planner, which decides with probability β."""
+
+        def gains(self, block, sources, targets, positions, t):
+            n = len(positions)
+            scored = (None if n <= cfg["label_robots"] else
+                      rng.choice(n, cfg["label_robots"], replace=False))
+            taught = teacher.relocation_gains(positions, t, self._centres, scored)
+            blocks.append(block.copy())
+            labels.append(taught.astype(np.float32))
+            if job.weights is None or rng.random() < job.beta:
+                return taught, True
+            return super().gains(block, sources, targets, positions, t)
+
+    learner = Taught(_net(cfg, job.weights), env.scenario, action_repeat=cfg["repeat"],
+                     threshold=cfg["threshold"], replan_period=cfg["replan_period"],
+                     radius=cfg["radius"])
+    run_episode(env, learner, seed=job.start)
+    return blocks, labels
+
+
 def _config(args: argparse.Namespace) -> dict[str, Any]:
     return {"neighbors": args.neighbors, "risk_map": args.risk_map, "hidden": args.hidden,
             "rounds": args.rounds, "repeat": args.action_repeat, "inputs": args.inputs,
-            "finish_flights": args.finish_flights,
+            "finish_flights": args.finish_flights, "head": args.head,
+            "threshold": args.threshold, "replan_period": args.replan_period,
+            "radius": args.greedy_radius, "label_robots": args.label_robots,
             "greedy_radius": args.greedy_radius / _TRAIN_SIDE if args.greedy_radius > 0 else None}
 
 
@@ -286,8 +369,8 @@ class Decisions:
 
 
 def fit(net: Any, data: Decisions, *, epochs: int, batch: int, lr: float, seed: int) -> float:
-    """Mean-squared error regression of the network onto the planner's actions; the last
-    epoch's mean loss."""
+    """Regression of the network onto the recorded labels by its own ``loss`` (the planner's
+    actions, or its relocation gains); the last epoch's mean loss."""
     import torch
     torch.manual_seed(seed)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
@@ -299,7 +382,7 @@ def fit(net: Any, data: Decisions, *, epochs: int, batch: int, lr: float, seed: 
         loss_sum, count = 0.0, 0
         for k in range(0, len(order), batch):
             obs, src, dst, act = data.batch(order[k:k + batch])
-            loss = torch.nn.functional.mse_loss(net(obs, src, dst), act)
+            loss = net.loss(net(obs, src, dst), act)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -316,14 +399,13 @@ def episode_cost(world: Scenario | str, start: int, weights: dict[str, Any] | No
     of ``config`` (see ``_config``) with these weights."""
     import torch
 
-    from agents.gnn_policy import GNNPolicy
     from baselines import make_policy
     from tocc_env.parallel_env import TOCCParallelEnv
     from tocc_env.rollout import run_episode
     torch.set_num_threads(1)
     env = TOCCParallelEnv(world, n_neighbors=config["neighbors"], risk_map=config["risk_map"])
     policy = (make_policy("greedy", env.scenario) if weights is None else
-              GNNPolicy(_net(config, weights), env.scenario, action_repeat=config["repeat"]))
+              _policy(config, _net(config, weights), env.scenario))
     return run_episode(env, policy, seed=start).mean_time_cost
 
 
@@ -442,6 +524,8 @@ def run(args: argparse.Namespace) -> int:
             card = {"training": {"recipe": "DAgger from the planner", "iterations": k + 1,
                                  "arguments": progress["arguments"],
                                  "validation_x_greedy": ratio}}
+            if args.head == "relocation":
+                card |= {"threshold": args.threshold, "replan_period": args.replan_period}
             save_gnn(net, out / "model.pt", action_repeat=cfg["repeat"], extra=card)
             best = min([it["x_greedy"] for it in progress["iterations"]
                         if it["x_greedy"] is not None] + [np.inf])

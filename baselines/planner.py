@@ -151,6 +151,40 @@ class PlannerController(LocalController):
         reach = np.maximum(np.hypot(goal[:, 0], goal[:, 1]), self.radius)
         return goal * (v / reach)[:, None]
 
+    def relocation_gains(self, positions: np.ndarray, t: float, offsets: np.ndarray,
+                         robots: np.ndarray | None = None) -> np.ndarray:
+        """(N, K) relative gain of sending robot i alone to ``positions[i] + offsets[k]``, at top
+        speed and then greedily, the rest of the team tracking greedily: 1 − (mean H_t over the
+        window) / (the same with no robot sent), on the model of the known future density (as
+        plans are scored). NaN where that point is outside the area (or outside free space), and
+        for the robots not in ``robots`` (indices; default all: the cost is one simulated window
+        per robot and point).
+
+        A learner's teacher (``tocc imitate --head relocation``): on the paper's scenario the
+        best single relocation every 2 s, taken when it gains ≥ 1 %, does as well as the plans
+        of whole teams (0.953× greedy on the 20 validation starts, against 0.952×).
+        """
+        p = np.asarray(positions, dtype=float)
+        offsets = np.asarray(offsets, dtype=float)
+        n, k = len(p), len(offsets)
+        points = p[:, None, :] + offsets[None, :, :]
+        side = self.scenario.side
+        inside = ((points >= 0.0) & (points <= side)).all(-1)
+        if robots is not None:
+            chosen = np.zeros(n, dtype=bool)
+            chosen[np.asarray(robots, dtype=int)] = True
+            inside &= chosen[:, None]
+        if self._walls is not None:
+            inside &= self.scenario.free_space.contains(points.reshape(-1, 2)).reshape(n, k)
+        robot, where = np.nonzero(inside)
+        plans = np.full((len(robot) + 1, n, 2), np.nan)
+        plans[np.arange(1, len(robot) + 1), robot] = points[robot, where]
+        with _one_thread():
+            scores = self._simulate(p, plans, t)
+        gains = np.full((n, k), np.nan)
+        gains[robot, where] = 1.0 - scores[1:] / scores[0]
+        return gains
+
     # ---- planning ------------------------------------------------------------------------------
     def _plan(self, p: np.ndarray, t: float, away: np.ndarray) -> None:
         n = len(p)

@@ -111,3 +111,46 @@ def test_dagger_lets_the_planner_finish_its_flights_only_when_asked(finish):
         return
     d = np.linalg.norm(last[:, None] - np.array(PEAKS)[None], axis=-1)
     assert moved.max() > 20.0 and np.sort(d.min(axis=0))[:2].max() < 2.0
+
+
+def _relocated_mean_cost(scenario: Scenario, robot: int, point: np.ndarray, window: float) -> float:
+    """Mean H_t over ``window`` s in the env itself: ``robot`` flies to ``point`` at top speed
+    and then tracks greedily, the others greedy throughout (None: nobody flies)."""
+    env = tocc_env.parallel_env(scenario.replace(horizon=window))
+    greedy = make_policy("greedy", scenario)
+    obs, _ = env.reset()
+    costs, flying = [env.sim.stats.time_cost], robot is not None
+    while env.agents:
+        actions = greedy(obs)
+        if flying:
+            to = point - env.sim.positions[robot]
+            flying = np.linalg.norm(to) > 1.0
+            if flying:
+                actions[env.agents[robot]] = (to / np.linalg.norm(to)).astype(np.float32)
+        obs, *_ = env.step(actions)
+        costs.append(env.sim.stats.time_cost)
+    return float(np.mean(costs[:-1]))
+
+
+def test_relocation_gains_find_the_empty_peak_and_match_the_env():
+    planner = PlannerController(THREE_PEAKS)
+    p = np.array(THREE_PEAKS.initial_positions)
+    offsets = tocc_env.ObservationLayout(risk_map=8).map_centres(THREE_PEAKS.side)
+    gains = planner.relocation_gains(p, 0.0, offsets)
+    points = p[:, None] + offsets[None]
+    assert gains.shape == (3, 64)
+    np.testing.assert_array_equal(np.isnan(gains), ~((points >= 0) & (points <= 100)).all(-1))
+    # The best relocation sends one of the two robots on the left peak toward an empty one:
+    # within a block (25 m) of it, where it tracks greedily the rest of the way.
+    i, k = np.unravel_index(np.nanargmax(gains), gains.shape)
+    assert i in (0, 1) and gains[i, k] > 0.2
+    assert np.linalg.norm(points[i, k] - np.array(PEAKS[1:]), axis=1).min() < 25.0
+    # Independent of the model: the same flight in the env itself, over the planner's window.
+    window = planner.window
+    measured = 1.0 - (_relocated_mean_cost(THREE_PEAKS, i, points[i, k], window)
+                      / _relocated_mean_cost(THREE_PEAKS, None, None, window))
+    assert measured == pytest.approx(gains[i, k], abs=0.03)
+    # Scoring some robots only leaves the others' rows NaN and changes nothing else.
+    some = planner.relocation_gains(p, 0.0, offsets, robots=[2])
+    assert np.isnan(some[:2]).all()
+    np.testing.assert_array_equal(some[2], gains[2])

@@ -336,6 +336,16 @@ class ObservationLayout:
                    out.reshape(-1, n, self.risk_map ** 2))
         return out
 
+    def map_centres(self, side: float) -> np.ndarray:
+        """(M², 2) offsets from p_i of the centres of the ``risk_map`` blocks, in the entry's
+        order (row-major, rows along y): the places a robot can point at by its map's index."""
+        if not self.risk_map:
+            raise ValueError("map_centres needs a layout with risk_map > 0")
+        m = self.risk_map
+        along = ((np.arange(m) + 0.5) / m * 2.0 - 1.0) * side
+        x, y = np.meshgrid(along, along, indexing="xy")
+        return np.stack([x.ravel(), y.ravel()], axis=1)
+
     def unpack(self, obs: np.ndarray, *, side: float, speeds: np.ndarray, horizon: float
                ) -> dict[str, np.ndarray]:
         """Decode observations (N, size) — or one robot's (size,) — back to SI units.
