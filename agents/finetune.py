@@ -114,9 +114,13 @@ def _config(card: dict[str, Any]) -> dict[str, Any]:
     if int(card["risk_patch"]) != ObservationLayout().patch:
         raise SystemExit(f"tocc finetune: models with risk_patch {card['risk_patch']} are not "
                          "supported (training episodes use the default observation)")
+    if card.get("head", "action") != "action":
+        raise SystemExit(f"tocc finetune: models with head {card['head']!r} are not supported "
+                         "yet (it tunes the action head of a CoverageGNN)")
     return {"neighbors": int(card["n_neighbors"]), "risk_map": int(card["risk_map"]),
             "hidden": int(card["hidden"]), "rounds": int(card["rounds"]),
-            "repeat": int(card["action_repeat"]), "greedy_radius": card["greedy_radius"]}
+            "repeat": int(card["action_repeat"]), "greedy_radius": card["greedy_radius"],
+            "inputs": str(card.get("inputs", "side"))}
 
 
 def tuned_names(net: Any, params: str) -> list[str]:

@@ -138,3 +138,30 @@ def test_bad_init_and_out_are_refused(init, tmp_path):
     (tmp_path / "used" / "progress.json").write_text("{}")
     with pytest.raises(SystemExit, match="holds a run already"):
         _finetune(init, tmp_path / "used")
+
+
+def test_episodes_score_the_model_as_it_loads(tmp_path):
+    """The tuned network reads its observation as the saved model does (its ``inputs``): the
+    cost of an episode in ``tocc finetune`` is the loaded policy's."""
+    from agents.benchmark_run import observation_options
+    from agents.finetune import _config
+    from agents.gnn_policy import read_gnn
+    from agents.imitation import episode_cost
+    from tocc_env.rollout import run_episode
+    torch.manual_seed(3)
+    net = CoverageGNN(ObservationLayout(n_neighbors=6, risk_map=4), hidden=16, rounds=2,
+                      greedy_radius=0.01, inputs="local")
+    path = save_gnn(net, tmp_path / "local", action_repeat=5)
+    _, card = read_gnn(path)
+    world = randomized(4, n_robots=5, horizon=2.0)
+    policy = load_gnn(path, world)
+    want = run_episode(TOCCParallelEnv(world, **observation_options(policy)), policy, seed=7)
+    assert episode_cost(world, 7, net.state_dict(), _config(card)) == want.mean_time_cost
+
+
+def test_relocation_models_are_refused(tmp_path):
+    from agents.gnn import RelocationGNN
+    path = save_gnn(RelocationGNN(ObservationLayout(risk_map=4), hidden=8), tmp_path / "r",
+                    action_repeat=5, extra={"threshold": 0.01, "replan_period": 2.0})
+    with pytest.raises(SystemExit, match="head 'relocation' are not supported"):
+        _finetune(path, tmp_path / "x")
