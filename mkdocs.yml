@@ -46,6 +46,7 @@ nav:
       - Training and evaluation: agents.md
       - "Model card: ppo_shared": agents/ppo_shared.md
       - "Model card: gnn_dagger": agents/gnn_dagger.md
+      - "Model card: gnn_relocate": agents/gnn_relocate.md
       - Many machines (RLlib): agents/rllib.md
   - Results:
       - The benchmark: results/benchmark.md

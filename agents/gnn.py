@@ -175,10 +175,12 @@ class RelocationGNN(CoverageGNN):
     """
 
     GAIN_SCALE = 100.0
-    # Gains below this are all "stay": clipped there, so the fit spends itself near the top,
-    # and the few places worth flying to weigh ``TOP_WEIGHT`` times more.
+    # Gains below this are all "stay": clipped there, so the fit spends itself near the top.
+    # The few places worth flying to weigh 1 + TOP_WEIGHT times more; at 10 the fit was biased
+    # upward where the gain is uncertain, and small teams flew on predicted gains of +1-3 %
+    # that were -5 to -20 % (refitted on the same data at 1: 1.017 -> 1.000x greedy held out).
     FLOOR = -0.05
-    TOP_WEIGHT = 10.0
+    TOP_WEIGHT = 1.0
 
     def __init__(self, layout: ObservationLayout, *, hidden: int = 64, rounds: int = 2,
                  inputs: str = "local"):
@@ -194,7 +196,7 @@ class RelocationGNN(CoverageGNN):
 
     def loss(self, output: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """Weighted squared error to the gains (NaN: a centre outside the area, not scored),
-        clipped below at ``FLOOR``, the positive ones ``TOP_WEIGHT`` times heavier."""
+        clipped below at ``FLOOR``, the positive ones 1 + ``TOP_WEIGHT`` times heavier."""
         valid = ~torch.isnan(labels)
         y = torch.nan_to_num(labels, nan=self.FLOOR).clamp_min(self.FLOOR) * self.GAIN_SCALE
         w = valid.to(output.dtype) * (1.0 + self.TOP_WEIGHT * (y > 0).to(output.dtype))

@@ -353,13 +353,14 @@ def test_imitate_refuses_arguments_that_cannot_make_a_run(tmp_path, flag, value,
     assert not (tmp_path / "run").exists()
 
 
-def test_shipped_agent_is_deterministic():
+@pytest.mark.parametrize("name", ["gnn_dagger", "gnn_relocate"])
+def test_shipped_agent_is_deterministic(name):
     from agents import load_policy
     from tocc_env.rollout import run_episode
-    sc = randomized(8, n_robots=7, horizon=1.0)
+    sc = randomized(8, n_robots=7, horizon=5.0)
     runs = []
     for _ in range(2):
-        policy = load_policy("gnn_dagger", sc)
+        policy = load_policy(name, sc)
         env = TOCCParallelEnv(sc, **observation_options(policy))
         runs.append(run_episode(env, policy, seed=3).positions)
     np.testing.assert_array_equal(runs[0], runs[1])

@@ -13,7 +13,7 @@ import torch
 
 from agents.benchmark_run import observation_options
 from agents.checkpoints import ModelLoadError, load_checkpoint
-from agents.gnn import RelocationGNN
+from agents.gnn import RelocationGNN, neighbour_graph
 from agents.gnn_policy import RelocationPolicy, load_gnn, read_gnn, save_gnn
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import TOCCParallelEnv
@@ -153,3 +153,30 @@ def test_imitate_relocation_refuses_what_cannot_make_a_run(tmp_path, extra, mess
     with pytest.raises(SystemExit, match=message):
         main(TINY + extra + ["--out", str(tmp_path / "run")])
     assert not (tmp_path / "run").exists()
+
+
+def test_shipped_agent_runs_any_team_and_follows_a_relabelling():
+    from agents import load_policy
+    for n in (2, 16, 64):
+        sc = randomized(12, n_robots=n, horizon=0.3)
+        policy = load_policy("gnn_relocate", sc)
+        assert isinstance(policy, RelocationPolicy) and policy.threshold == 0.03
+        env = TOCCParallelEnv(sc, **observation_options(policy))
+        obs, _ = env.reset(seed=2)
+        while env.agents:
+            actions = policy(obs)
+            assert max(np.linalg.norm(a) for a in actions.values()) <= 1.0 + 1e-6
+            obs, *_ = env.step(actions)
+    sc = randomized(21, n_robots=9)
+    policy = load_policy("gnn_relocate", sc)
+    env = TOCCParallelEnv(sc, **observation_options(policy))
+    obs, _ = env.reset(seed=2)
+    block = np.stack([obs[a] for a in env.agents]).astype(np.float32)
+    src, dst = neighbour_graph(block, policy.layout)
+    perm = np.random.default_rng(0).permutation(len(block))
+    psrc, pdst = neighbour_graph(block[perm], policy.layout)
+    with torch.no_grad():
+        plain = policy.net(torch.as_tensor(block), torch.as_tensor(src), torch.as_tensor(dst))
+        relabelled = policy.net(torch.as_tensor(block[perm]), torch.as_tensor(psrc),
+                                torch.as_tensor(pdst))
+    np.testing.assert_allclose(relabelled.numpy(), plain.numpy()[perm], rtol=1e-5, atol=1e-5)
