@@ -28,6 +28,21 @@ from tocc_env.scenario import Scenario
 GNN_FORMAT = "tocc_env.gnn-policy/1"
 
 
+def _run(net: CoverageGNN, block: np.ndarray, sources: np.ndarray, targets: np.ndarray
+         ) -> np.ndarray:
+    """The network's output for one team's block and graph."""
+    # One thread: a team's graph is far too small for torch's thread pool to pay, and on a
+    # loaded machine its spinning threads made each call ~100× slower.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.no_grad():
+            return net(torch.as_tensor(block), torch.as_tensor(sources),
+                       torch.as_tensor(targets)).numpy()
+    finally:
+        torch.set_num_threads(threads)
+
+
 class GNNPolicy(TrainedPolicy):
     """A decentralized message-passing policy: one network for every robot and any team size.
 
@@ -56,17 +71,7 @@ class GNNPolicy(TrainedPolicy):
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         block = obs.astype(np.float32)
-        sources, targets = neighbour_graph(block, self.layout)
-        # One thread: a team's graph is far too small for torch's thread pool to pay, and on a
-        # loaded machine its spinning threads made each call ~100× slower.
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            with torch.no_grad():
-                actions = self.net(torch.as_tensor(block), torch.as_tensor(sources),
-                                   torch.as_tensor(targets)).numpy()
-        finally:
-            torch.set_num_threads(threads)
+        actions = _run(self.net, block, *neighbour_graph(block, self.layout))
         actions[block[:, self.layout.slices["dispatched"].start] > 0.5] = 0.0
         return actions
 
@@ -136,15 +141,7 @@ class RelocationPolicy(TrainedPolicy):
               positions: np.ndarray, t: float) -> tuple[np.ndarray, bool]:
         """(N, M²) gains of the block's centres as fractions, and whether one choice is made
         for the whole team (here: no, each robot chooses with its neighbours)."""
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)   # as GNNPolicy: a team's graph is too small for a pool
-        try:
-            with torch.no_grad():
-                out = self.net(torch.as_tensor(block), torch.as_tensor(sources),
-                               torch.as_tensor(targets)).numpy()
-        finally:
-            torch.set_num_threads(threads)
-        return out.astype(float) / self.net.GAIN_SCALE, False
+        return _run(self.net, block, sources, targets).astype(float) / self.net.GAIN_SCALE, False
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         sc, slices = self.scenario, self.layout.slices
