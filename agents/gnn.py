@@ -178,7 +178,7 @@ class RelocationGNN(CoverageGNN):
     # Gains below this are all "stay": clipped there, so the fit spends itself near the top.
     # The few places worth flying to weigh 1 + TOP_WEIGHT times more; at 10 the fit was biased
     # upward where the gain is uncertain, and small teams flew on predicted gains of +1-3 %
-    # that were -5 to -20 % (refitted on the same data at 1: 1.017 -> 1.000x greedy held out).
+    # that were -2 to -23 % (refitted on the same data at 1: 1.017 -> 1.000x greedy held out).
     FLOOR = -0.05
     TOP_WEIGHT = 1.0
 

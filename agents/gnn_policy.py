@@ -4,7 +4,8 @@ A model is two files with one stem: ``<stem>.pt``, the network's weights (a plai
 of tensors, loaded with ``torch.load(..., weights_only=True)``, which unpickles no code), and
 ``<stem>.json``, its card (format ``tocc_env.gnn-policy/1``: the observation layout, the network's
 sizes, the action repeat, and how it was trained; ``"head": "relocation"`` for a
-:class:`~agents.gnn.RelocationGNN`, with its ``threshold`` and ``replan_period``). :func:`save_gnn`
+:class:`~agents.gnn.RelocationGNN`, with its ``threshold``, ``replan_period`` and ``radius``, in m,
+1 where absent). :func:`save_gnn`
 writes both atomically; :func:`load_gnn` reads them for any scenario and any team size, as a
 :class:`GNNPolicy` or a :class:`RelocationPolicy`.
 """
@@ -22,6 +23,7 @@ from agents.checkpoints import ModelLoadError, read_card
 from agents.gnn import CoverageGNN, RelocationGNN, neighbour_graph
 from agents.trained_policy import TrainedPolicy, check_control_period
 from tocc_env._io import atomic_write
+from tocc_env._validation import finite_float, positive_float
 from tocc_env.observation import ObservationLayout
 from tocc_env.scenario import Scenario
 
@@ -108,17 +110,12 @@ class RelocationPolicy(TrainedPolicy):
                  name: str = "gnn_relocate"):
         super().__init__(scenario, control_period=action_repeat * scenario.dt,
                          layout=net.layout, name=name)
-        for label, value in (("threshold", threshold), ("replan_period", replan_period),
-                             ("radius", radius)):
-            if not (isinstance(value, (int, float)) and np.isfinite(value)
-                    and (value > 0 or label == "threshold")):
-                raise ValueError(f"{label} must be a finite number{'' if label == 'threshold' else ' > 0'}, got {value!r}")
+        self.threshold = finite_float(threshold, "threshold")
+        self.replan_period = positive_float(replan_period, "replan_period")
+        self.radius = positive_float(radius, "radius")
         self.net = net.eval()
         self.scenario = scenario
         self.action_repeat = action_repeat
-        self.threshold = float(threshold)
-        self.replan_period = float(replan_period)
-        self.radius = float(radius)
         self._centres = net.layout.map_centres(scenario.side)
         self.reset()
 
@@ -182,8 +179,8 @@ class RelocationPolicy(TrainedPolicy):
 def save_gnn(net: CoverageGNN, path: str | Path, *, action_repeat: int,
              extra: dict[str, Any] | None = None) -> Path:
     """Write ``<stem>.pt`` and ``<stem>.json`` (each atomically); returns the ``.pt`` path.
-    ``extra`` joins the card (a relocation model's ``threshold`` and ``replan_period`` go
-    there)."""
+    ``extra`` joins the card (a relocation model's ``threshold``, ``replan_period`` and
+    ``radius`` go there)."""
     path = Path(path).with_suffix(".pt")
     path.parent.mkdir(parents=True, exist_ok=True)
     lay = net.layout
@@ -247,5 +244,6 @@ def load_gnn(path: str | Path, scenario: Scenario) -> GNNPolicy | RelocationPoli
                              "takes no scenario with obstacles or a non-convex area yet")
         return RelocationPolicy(net, scenario, action_repeat=repeat,
                                 threshold=float(card["threshold"]),
-                                replan_period=float(card["replan_period"]), name=name)
+                                replan_period=float(card["replan_period"]),
+                                radius=float(card.get("radius", 1.0)), name=name)
     return GNNPolicy(net, scenario, action_repeat=repeat, name=name)

@@ -525,7 +525,8 @@ def run(args: argparse.Namespace) -> int:
                                  "arguments": progress["arguments"],
                                  "validation_x_greedy": ratio}}
             if args.head == "relocation":
-                card |= {"threshold": args.threshold, "replan_period": args.replan_period}
+                card |= {"threshold": args.threshold, "replan_period": args.replan_period,
+                         "radius": args.greedy_radius}
             save_gnn(net, out / "model.pt", action_repeat=cfg["repeat"], extra=card)
             best = min([it["x_greedy"] for it in progress["iterations"]
                         if it["x_greedy"] is not None] + [np.inf])

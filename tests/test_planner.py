@@ -113,7 +113,8 @@ def test_dagger_lets_the_planner_finish_its_flights_only_when_asked(finish):
     assert moved.max() > 20.0 and np.sort(d.min(axis=0))[:2].max() < 2.0
 
 
-def _relocated_mean_cost(scenario: Scenario, robot: int, point: np.ndarray, window: float) -> float:
+def _relocated_mean_cost(scenario: Scenario, robot: int | None, point: np.ndarray | None,
+                         window: float) -> float:
     """Mean H_t over ``window`` s in the env itself: ``robot`` flies to ``point`` at top speed
     and then tracks greedily, the others greedy throughout (None: nobody flies)."""
     env = tocc_env.parallel_env(scenario.replace(horizon=window))

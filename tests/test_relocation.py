@@ -111,8 +111,14 @@ def test_card_round_trips_and_what_it_cannot_fly_is_refused(tmp_path):
         read_gnn(path)
     with pytest.raises(ValueError, match="risk_map > 0"):
         RelocationGNN(ObservationLayout(risk_map=0))
-    with pytest.raises(ValueError, match="replan_period must be a finite number > 0"):
+    with pytest.raises(ValueError, match="replan_period must be > 0, got 0.0"):
         RelocationPolicy(net, randomized(2, n_robots=4), action_repeat=5, replan_period=0.0)
+    with pytest.raises(ValueError, match="threshold must be finite, got nan"):
+        RelocationPolicy(net, randomized(2, n_robots=4), action_repeat=5, threshold=np.nan)
+    card["head"] = "relocation"
+    card["radius"] = 2.5
+    path.with_suffix(".json").write_text(json.dumps(card))
+    assert load_gnn(path, randomized(2, n_robots=4)).radius == 2.5
 
 
 TINY = ["imitate", "--head", "relocation", "--epochs", "2", "--workers", "1", "--no-progress",
@@ -130,7 +136,7 @@ def test_imitate_relocation_trains_and_resumes_to_the_bit(tmp_path):
                  "1", "--no-progress"]) == 0
     a, card = read_gnn(whole / "model.pt")
     b, _ = read_gnn(parts / "model.pt")
-    assert isinstance(a, RelocationGNN) and card["threshold"] == 0.01
+    assert isinstance(a, RelocationGNN) and (card["threshold"], card["radius"]) == (0.01, 1.0)
     for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.equal(x, y), k
     data = np.load(whole / "data" / "iter_0.npz")
@@ -172,11 +178,9 @@ def test_shipped_agent_runs_any_team_and_follows_a_relabelling():
     env = TOCCParallelEnv(sc, **observation_options(policy))
     obs, _ = env.reset(seed=2)
     block = np.stack([obs[a] for a in env.agents]).astype(np.float32)
-    src, dst = neighbour_graph(block, policy.layout)
     perm = np.random.default_rng(0).permutation(len(block))
-    psrc, pdst = neighbour_graph(block[perm], policy.layout)
-    with torch.no_grad():
-        plain = policy.net(torch.as_tensor(block), torch.as_tensor(src), torch.as_tensor(dst))
-        relabelled = policy.net(torch.as_tensor(block[perm]), torch.as_tensor(psrc),
-                                torch.as_tensor(pdst))
-    np.testing.assert_allclose(relabelled.numpy(), plain.numpy()[perm], rtol=1e-5, atol=1e-5)
+
+    def gains(b: np.ndarray) -> np.ndarray:
+        return policy.gains(b, *neighbour_graph(b, policy.layout), env.sim.positions, 0.0)[0]
+
+    np.testing.assert_allclose(gains(block[perm]), gains(block)[perm], rtol=1e-5, atol=1e-7)
