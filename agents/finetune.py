@@ -4,21 +4,27 @@
 
 DAgger (``tocc imitate``) teaches the network what the planner does; this step improves it on
 what the team is scored on, the episode-mean H_t. It is antithetic evolution strategies (Salimans
-et al. 2017) over a subset of the weights (``--params``: the head's last layer, the whole head, or
-everything). Iteration k draws ``--pairs`` noise vectors ε_j and as many training worlds, and runs
-θ + σε_j and θ − σε_j on the *same* world from the same start (common random numbers: what is
-left of their difference is the effect of ε_j, not of the world). An episode's fitness is
-−H̄_t(policy) / H̄_t(greedy) on that world and start, so worlds of 2 and 32 robots weigh alike;
-greedy is deterministic and its score is computed once per world. The 2·pairs fitnesses are
-replaced by centered ranks, ĝ = Σ_j (r_j⁺ − r_j⁻) ε_j / (2·pairs·σ) estimates the gradient of
-the smoothed fitness, and Adam (``--lr``) climbs it.
+et al. 2017) over a subset of the weights (``--params``: the head's last layer, its bias alone,
+the whole head, or everything). Iteration k draws ``--pairs`` noise vectors ε_j and as many
+training worlds, and runs θ + σε_j and θ − σε_j on the *same* world from the same start
+(common random numbers: what is left of their difference is the effect of ε_j, not of the
+world). An episode's fitness is −H̄_t(policy) / H̄_t(greedy) on that world and start, so
+worlds of 2 and 32 robots weigh alike; greedy is deterministic and its score is computed once
+per world. The 2·pairs fitnesses are replaced by centered ranks, ĝ = Σ_j (r_j⁺ − r_j⁻) ε_j /
+(2·pairs·σ) estimates the gradient of the smoothed fitness, and Adam (``--lr``) climbs it.
+
+A relocation model (``tocc imitate --head relocation``) is tuned the same way: ES moves the
+scores of its head, and its decision rule, the card's ``threshold``, ``replan_period`` and
+``radius``, is kept, written again on every tuned card and acted on in every episode.
 
 Worlds: a pool of ``--pool`` worlds of :func:`agents.imitation.training_world` (the randomized
 family with ``--sizes`` robots, a share ``--paper-fraction`` of paper starts ≥ 100000), with
 ``--horizon`` s episodes; iteration k samples its worlds from the pool. Validation, after every
 update: the paper's starts 2000, 2001, … (``--validation-starts``) and ``--validation-worlds``
 randomized worlds of the training family drawn from their own stream (never in the pool, never a
-held-out seed ≥ 10000), all ``--validation-horizon`` s long, scored as the mean of H̄_t / greedy's.
+held-out seed ≥ 10000), all ``--validation-horizon`` s long, scored as the mean of H̄_t / greedy's
+(each record's ``validation_parts`` splits it as ``tocc imitate`` does: Σ H̄_t / Σ greedy's over
+the paper starts, the mean ratio over the worlds, and the mean of the two).
 The starting model is scored the same way first, so ``best.pt`` is never worse on validation
 than ``--init``.
 
@@ -50,12 +56,13 @@ from agents.imitation import (
     refuse,
     restore_arguments,
     training_world,
+    validation_ratios,
     validation_set,
 )
 from tocc_env._io import atomic_write
 from tocc_env.scenario import Scenario
 
-PARAMS = ("last", "head", "all")
+PARAMS = ("last", "bias", "head", "all")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -71,7 +78,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma", type=float, default=0.005, help="noise scale on the weights")
     p.add_argument("--lr", type=float, default=0.002, help="Adam's step size")
     p.add_argument("--params", choices=PARAMS, default="last",
-                   help="the weights to tune: the head's last layer, the head, or all")
+                   help="the weights to tune: the head's last layer, its bias (one offset per "
+                   "output), the head, or all")
     p.add_argument("--pool", type=int, default=48, help="training worlds to sample from")
     p.add_argument("--sizes", type=int, nargs=2, default=[2, 32], metavar=("MIN", "MAX"),
                    help="team sizes of the randomized worlds (inclusive)")
@@ -114,18 +122,31 @@ def _config(card: dict[str, Any]) -> dict[str, Any]:
     if int(card["risk_patch"]) != ObservationLayout().patch:
         raise SystemExit(f"tocc finetune: models with risk_patch {card['risk_patch']} are not "
                          "supported (training episodes use the default observation)")
-    if card.get("head", "action") != "action":
-        raise SystemExit(f"tocc finetune: models with head {card['head']!r} are not supported "
-                         "yet (it tunes the action head of a CoverageGNN)")
-    return {"neighbors": int(card["n_neighbors"]), "risk_map": int(card["risk_map"]),
-            "hidden": int(card["hidden"]), "rounds": int(card["rounds"]),
-            "repeat": int(card["action_repeat"]), "greedy_radius": card["greedy_radius"],
-            "inputs": str(card.get("inputs", "side"))}
+    config = {"neighbors": int(card["n_neighbors"]), "risk_map": int(card["risk_map"]),
+              "hidden": int(card["hidden"]), "rounds": int(card["rounds"]),
+              "repeat": int(card["action_repeat"]), "greedy_radius": card["greedy_radius"],
+              "inputs": str(card.get("inputs", "side"))}
+    head = card.get("head", "action")
+    if head == "relocation":
+        return {**config, "head": head, **_decision(card)}
+    if head != "action":
+        raise SystemExit(f"tocc finetune: models with head {head!r} are not supported "
+                         "(known: 'action', 'relocation')")
+    return config
+
+
+def _decision(card: dict[str, Any]) -> dict[str, float]:
+    """A relocation card's decision rule, which the tuned model keeps (``load_gnn``'s defaults)."""
+    return {"threshold": float(card["threshold"]), "replan_period": float(card["replan_period"]),
+            "radius": float(card.get("radius", 1.0))}
 
 
 def tuned_names(net: Any, params: str) -> list[str]:
     """The names of the parameters ``--params`` tunes, in ``net.named_parameters()`` order."""
-    prefix = {"last": f"head.{len(net.head) - 1}.", "head": "head.", "all": ""}[params]
+    last = f"head.{len(net.head) - 1}."
+    if params == "bias":
+        return [last + "bias"]
+    prefix = {"last": last, "head": "head.", "all": ""}[params]
     return [n for n, _ in net.named_parameters() if n.startswith(prefix)]
 
 
@@ -213,8 +234,10 @@ def _run(args: argparse.Namespace) -> int:
         adam.load_state_dict(state["adam"])
     state_dir.mkdir(parents=True, exist_ok=True)
 
+    decision = _decision(init_card) if cfg.get("head") == "relocation" else {}
+
     def card(iterations: int, ratio: float | None) -> dict[str, Any]:
-        return {"training": init_card.get("training"),
+        return {**decision, "training": init_card.get("training"),
                 "finetune": {"recipe": "antithetic evolution strategies on the team reward",
                              "iterations": iterations, "arguments": progress["arguments"],
                              "validation_x_greedy": ratio}}
@@ -234,11 +257,16 @@ def _run(args: argparse.Namespace) -> int:
             ratios = [h / g for h, g in zip(scores, progress["validation_greedy"])]
             return scores, (float(np.mean(ratios)) if ratios else None)
 
+        def parts(scores: list[float]) -> dict[str, float]:
+            return validation_ratios(scores, progress["validation_greedy"],
+                                     min(args.validation_starts, len(scores)))
+
         if progress["initial"] is None:
             progress["validation_greedy"] = list(each(cost_of, [(w, s, None, cfg)
                                                                for w, s in validation]))
             scores, ratio = validate(net.state_dict())
-            progress["initial"] = {"validation": scores, "x_greedy": ratio}
+            progress["initial"] = {"validation": scores, "x_greedy": ratio,
+                                   "validation_parts": parts(scores)}
             save_gnn(net, args.out / "best.pt", action_repeat=cfg["repeat"], extra=card(0, ratio))
             commit()
         for k in range(done, args.iterations):
@@ -277,7 +305,7 @@ def _run(args: argparse.Namespace) -> int:
                                   "min": float(fitness.min()), "max": float(fitness.max())},
                       "step_norm": float((theta.detach() - before).norm()),
                       "validation": scores, "x_greedy": ratio,
-                      "wall_s": time.perf_counter() - t0}
+                      "validation_parts": parts(scores), "wall_s": time.perf_counter() - t0}
             save_gnn(net, args.out / "model.pt", action_repeat=cfg["repeat"],
                      extra=card(k + 1, ratio))
             best = min([it["x_greedy"] for it in progress["iterations"]

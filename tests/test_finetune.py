@@ -109,6 +109,7 @@ def test_fitted_model_loads_and_follows_a_relabelling(full):
 def test_tuned_parameters_and_ranks():
     net = CoverageGNN(ObservationLayout(), hidden=8, rounds=1)
     assert tuned_names(net, "last") == ["head.2.weight", "head.2.bias"]
+    assert tuned_names(net, "bias") == ["head.2.bias"]
     assert tuned_names(net, "all") == [n for n, _ in net.named_parameters()]
     np.testing.assert_allclose(centered_ranks(np.array([3.0, -1.0, 7.0])), [0.0, -0.5, 0.5])
 
@@ -159,9 +160,36 @@ def test_episodes_score_the_model_as_it_loads(tmp_path):
     assert episode_cost(world, 7, net.state_dict(), _config(card)) == want.mean_time_cost
 
 
-def test_relocation_models_are_refused(tmp_path):
+def test_relocation_models_are_tuned_and_keep_their_decision_rule(tmp_path):
+    """A relocation model is tuned on the team reward like an action model: its episodes cost
+    what the loaded policy's do, only the head's last layer moves, and the tuned card keeps the
+    threshold, plan period and flight radius it acts with."""
+    from agents.benchmark_run import observation_options
+    from agents.finetune import _config
     from agents.gnn import RelocationGNN
-    path = save_gnn(RelocationGNN(ObservationLayout(risk_map=4), hidden=8), tmp_path / "r",
-                    action_repeat=5, extra={"threshold": 0.01, "replan_period": 2.0})
-    with pytest.raises(SystemExit, match="head 'relocation' are not supported"):
-        _finetune(path, tmp_path / "x")
+    from agents.gnn_policy import RelocationPolicy, read_gnn
+    from agents.imitation import episode_cost
+    from tocc_env.rollout import run_episode
+    torch.manual_seed(5)
+    decision = {"threshold": 0.001, "replan_period": 0.5, "radius": 0.5}
+    init = save_gnn(RelocationGNN(ObservationLayout(risk_map=4), hidden=8), tmp_path / "r",
+                    action_repeat=5, extra=decision)
+    _, card = read_gnn(init)
+    world = randomized(4, n_robots=5, horizon=2.0)
+    policy = load_gnn(init, world)
+    want = run_episode(TOCCParallelEnv(world, **observation_options(policy)), policy, seed=7)
+    assert episode_cost(world, 7, _weights(init), _config(card)) == want.mean_time_cost
+    # It relocates: not greedy's episode.
+    assert episode_cost(world, 7, None, _config(card)) != want.mean_time_cost
+
+    _finetune(init, tmp_path / "ft", "--iterations", "2")
+    tuned = json.loads((tmp_path / "ft" / "model.json").read_text())
+    assert tuned["head"] == "relocation" and {k: tuned[k] for k in decision} == decision
+    start, now = _weights(init), _weights(tmp_path / "ft" / "model.pt")
+    assert {k for k in start if not torch.equal(start[k], now[k])} == {"head.2.weight",
+                                                                         "head.2.bias"}
+    tuned_policy = load_gnn(tmp_path / "ft" / "model.pt", world)
+    assert isinstance(tuned_policy, RelocationPolicy) and tuned_policy.threshold == 0.001
+    progress = json.loads((tmp_path / "ft" / "progress.json").read_text())
+    parts = progress["iterations"][-1]["validation_parts"]
+    assert set(parts) == {"paper", "worlds", "x_greedy"}
