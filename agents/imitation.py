@@ -72,7 +72,8 @@ _TRAIN_SIDE = 100.0   # m: the side of every training world (the paper's and the
 FREE_ON_RESUME = ("out", "resume", "iterations", "workers", "no_progress", "command")
 # What runs recorded before these options existed did.
 _BEFORE_OPTION = {"inputs": "side", "finish_flights": False, "validation_worlds": 0,
-                  "head": "action", "threshold": 0.01, "replan_period": 2.0, "label_robots": 8}
+                  "head": "action", "threshold": 0.01, "replan_period": 2.0, "label_robots": 8,
+                  "teacher_future": "known"}
 
 
 def restore_arguments(args: argparse.Namespace, recorded: dict[str, Any],
@@ -131,6 +132,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--label-robots", type=int, default=8,
                    help="--head relocation: robots the planner scores at each plan moment, "
                    "drawn at random in larger teams (each costs a simulated window per block)")
+    p.add_argument("--teacher-future", choices=("known", "present"), default="known",
+                   help="the density the planner scores its labels on: the known future, or the "
+                   "present one frozen over its window (labels of what the learner can see)")
     p.add_argument("--epochs", type=int, default=4, help="passes over the data per iteration")
     p.add_argument("--batch", type=int, default=64, help="teams per gradient step")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the fitting")
@@ -242,12 +246,11 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
     from agents.gnn_policy import GNNPolicy
     from agents.trained_policy import CentroidVelocity
-    from baselines import make_policy
     from tocc_env.parallel_env import TOCCParallelEnv
     torch.set_num_threads(1)
     cfg = job.config
     env = TOCCParallelEnv(job.world, n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
-    expert = make_policy("planner", env.scenario, layout=env.layout)
+    expert = _teacher(cfg, env)
     learner = (GNNPolicy(_net(cfg, job.weights), env.scenario, action_repeat=cfg["repeat"])
                if job.weights is not None else None)
     # What the learner would see: the centroid velocity over its own period, not the env's step.
@@ -281,17 +284,23 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return blocks, labels
 
 
+def _teacher(config: dict[str, Any], env: Any) -> Any:
+    """The planner that labels an episode of ``env`` (its model's density per ``config``)."""
+    from baselines import make_policy
+    return make_policy("planner", env.scenario, layout=env.layout,
+                       known_future=config.get("teacher_future", "known") == "known")
+
+
 def _relocation_rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
     import torch
 
     from agents.gnn_policy import RelocationPolicy
-    from baselines import make_policy
     from tocc_env.parallel_env import TOCCParallelEnv
     from tocc_env.rollout import run_episode
     torch.set_num_threads(1)
     cfg = job.config
     env = TOCCParallelEnv(job.world, n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
-    teacher = make_policy("planner", env.scenario, layout=env.layout)
+    teacher = _teacher(cfg, env)
     rng = np.random.default_rng(job.rng_seed)
     blocks: list[np.ndarray] = []
     labels: list[np.ndarray] = []
@@ -323,6 +332,7 @@ def _config(args: argparse.Namespace) -> dict[str, Any]:
             "finish_flights": args.finish_flights, "head": args.head,
             "threshold": args.threshold, "replan_period": args.replan_period,
             "radius": args.greedy_radius, "label_robots": args.label_robots,
+            "teacher_future": args.teacher_future,
             "greedy_radius": args.greedy_radius / _TRAIN_SIDE if args.greedy_radius > 0 else None}
 
 

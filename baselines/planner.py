@@ -45,7 +45,8 @@ class PlannerController(LocalController):
 
     ## Privileged
     It reads the full density ψ(·, t') of the scenario at present and future times t' (a real
-    team would need a forecast of the objects' motion), and the whole team's positions. Its
+    team would need a forecast of the objects' motion; with ``known_future=False`` only the
+    present one), and the whole team's positions. Its
     registered name is ``"planner"``; tables mark it as privileged. Learned agents never read
     what it reads.
 
@@ -64,6 +65,9 @@ class PlannerController(LocalController):
     - ``lloyd_iterations``: iterations of the generalized Lloyd map from each random start
       (40; half as many to refine a reassigned optimum).
     - ``seed``: of the restarts' random starts (reset at every episode: deterministic).
+    - ``known_future``: score plans and relocations on the known future density (True), or on
+      the present one frozen over the window, restarts included (False: no forecast, still the
+      full present density; what an agent that sees only the present could aim for).
     - ``layout``: the env's observation layout.
 
     ## Obstacles
@@ -84,7 +88,7 @@ class PlannerController(LocalController):
                  window: float = 16.0, lookaheads: tuple[float, ...] = (2.0, 8.0),
                  model_dt: float = 0.25,
                  model_resolution: int = 50, margin: float = 0.01, radius: float = 1.0,
-                 lloyd_iterations: int = 40, seed: int = 0,
+                 lloyd_iterations: int = 40, seed: int = 0, known_future: bool = True,
                  layout: ObservationLayout | None = None):
         for label, value in (("replan_period", replan_period), ("window", window),
                              ("model_dt", model_dt), ("radius", radius)):
@@ -111,6 +115,9 @@ class PlannerController(LocalController):
         self.radius = float(radius)
         self.lloyd_iterations = lloyd_iterations
         self.seed = seed
+        if not isinstance(known_future, bool):
+            raise TypeError(f"known_future must be True or False, got {known_future!r}")
+        self.known_future = known_future
         self._walls = (scenario.replace(resolution=model_resolution).free_space
                        if scenario.geodesic else None)
         self._field = (scenario.replace(resolution=model_resolution).risk if scenario.geodesic
@@ -191,7 +198,7 @@ class PlannerController(LocalController):
         n = len(p)
         candidates = [np.full((n, 2), np.nan), self._targets.copy()]
         for ahead in self.lookaheads:
-            candidates += self._restart_optima(p, t + ahead)
+            candidates += self._restart_optima(p, self._density(t + ahead, t))
         plans = np.stack(candidates)
         plans[:, away] = np.nan    # robots away at an accident are flown by the env
         scores = self._simulate(p, plans, t)
@@ -215,11 +222,15 @@ class PlannerController(LocalController):
             self._targets[i] = route.pop(0) if route else np.nan
             self._corners[i] = route
 
-    def _restart_optima(self, p: np.ndarray, t: float) -> list[np.ndarray]:
+    def _density(self, at: float, now: float) -> np.ndarray:
+        """The model's density at time ``at``, planning at ``now``: the known future's, or with
+        ``known_future=False`` the present one."""
+        return self._field.grid(at if self.known_future else now)
+
+    def _restart_optima(self, p: np.ndarray, grid: np.ndarray) -> list[np.ndarray]:
         if self.restarts == 0:
             return []
         n, side = len(p), self.scenario.side
-        grid = self._field.grid(t)
         starts = self._rng.uniform(0.0, side, (self.restarts, n, 2))
         if self._walls is not None:
             starts = self._free_starts(starts)
@@ -301,7 +312,7 @@ class PlannerController(LocalController):
         dens = np.empty((b, self._field.resolution, self._field.resolution))
         total = np.zeros(b)
         for k in range(steps):
-            dens[:] = self._field.grid(t + k * dt)
+            dens[:] = self._density(t + k * dt, t)
             cost, centroid = self._cells(x, dens)
             total += cost
             flying = ~np.isnan(targets[..., 0])

@@ -88,6 +88,8 @@ def test_planner_commands_stay_within_top_speed_and_repeat(scenario):
 def test_planner_refuses_bad_parameters(kwargs, field):
     with pytest.raises(ValueError, match=field):
         PlannerController(THREE_PEAKS, **kwargs)
+    with pytest.raises(TypeError, match="known_future"):
+        PlannerController(THREE_PEAKS, known_future="no")
 
 
 @pytest.mark.parametrize("finish", [False, True])
@@ -155,3 +157,26 @@ def test_relocation_gains_find_the_empty_peak_and_match_the_env():
     some = planner.relocation_gains(p, 0.0, offsets, robots=[2])
     assert np.isnan(some[:2]).all()
     np.testing.assert_array_equal(some[2], gains[2])
+
+
+def test_without_the_known_future_the_planner_scores_on_the_present_density():
+    """``known_future=False``: a moving peak is scored as if it stayed where it is now, which is
+    what the planner knowing the future of a world whose peak stands there computes."""
+    def world(velocity):
+        return THREE_PEAKS.replace(objects=(
+            RiskObject(5.0, 6.0, LinearPath((30.0, 50.0), velocity)),
+            *THREE_PEAKS.objects[1:]))
+    moving, standing = world((4.0, 0.0)), world((0.0, 0.0))
+    p = np.array(THREE_PEAKS.initial_positions)
+    offsets = tocc_env.ObservationLayout(risk_map=4).map_centres(THREE_PEAKS.side)
+    present = PlannerController(moving, known_future=False).relocation_gains(p, 0.0, offsets)
+    np.testing.assert_allclose(
+        present, PlannerController(standing).relocation_gains(p, 0.0, offsets), atol=1e-12)
+    assert not np.allclose(PlannerController(moving).relocation_gains(p, 0.0, offsets), present,
+                           equal_nan=True)
+    # Its plans too: an episode of the planner without the future in a world that stands still
+    # is the planner's own.
+    env = tocc_env.parallel_env(THREE_PEAKS)
+    a = run_episode(env, make_policy("planner", THREE_PEAKS, known_future=False))
+    b = run_episode(env, make_policy("planner", THREE_PEAKS))
+    assert a.mean_time_cost == b.mean_time_cost

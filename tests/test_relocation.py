@@ -146,6 +146,26 @@ def test_imitate_relocation_trains_and_resumes_to_the_bit(tmp_path):
     assert np.nanmax(labels) <= 1.0 and np.isfinite(labels).any()
 
 
+def test_imitate_labels_with_the_teacher_it_is_given(tmp_path):
+    """``--teacher-future present`` reaches the planner that labels (its gains differ from the
+    known future's on the same states) and is recorded; a run recorded before the option
+    existed resumes with the known future."""
+    from agents.cli import main
+    from agents.imitation import _BEFORE_OPTION
+    labels = {}
+    for future in ("known", "present"):
+        out = tmp_path / future
+        assert main(TINY + ["--iterations", "1", "--teacher-future", future, "--horizon", "3",
+                            "--replan-period", "1", "--out", str(out)]) == 0
+        recorded = json.loads((out / "progress.json").read_text())["arguments"]
+        assert recorded["teacher_future"] == future
+        labels[future] = np.load(out / "data" / "iter_0.npz")["act"]
+    # Iteration 0 is the teacher's own episode: the same states, labelled by two models.
+    assert labels["known"].shape == labels["present"].shape
+    assert not np.allclose(labels["known"], labels["present"], equal_nan=True)
+    assert _BEFORE_OPTION["teacher_future"] == "known"
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--risk-map", "0"], "it needs --risk-map ≥ 1"),
     (["--finish-flights"], "--finish-flights is for --head action"),
