@@ -128,17 +128,12 @@ def _config(card: dict[str, Any]) -> dict[str, Any]:
               "inputs": str(card.get("inputs", "side"))}
     head = card.get("head", "action")
     if head == "relocation":
-        return {**config, "head": head, **_decision(card)}
+        from agents.gnn_policy import relocation_rule
+        return {**config, "head": head, **relocation_rule(card)}
     if head != "action":
         raise SystemExit(f"tocc finetune: models with head {head!r} are not supported "
                          "(known: 'action', 'relocation')")
     return config
-
-
-def _decision(card: dict[str, Any]) -> dict[str, float]:
-    """A relocation card's decision rule, which the tuned model keeps (``load_gnn``'s defaults)."""
-    return {"threshold": float(card["threshold"]), "replan_period": float(card["replan_period"]),
-            "radius": float(card.get("radius", 1.0))}
 
 
 def tuned_names(net: Any, params: str) -> list[str]:
@@ -210,7 +205,7 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from agents.checkpoints import ModelLoadError
-    from agents.gnn_policy import read_gnn, save_gnn
+    from agents.gnn_policy import read_gnn, relocation_rule, save_gnn
     progress = _start(args)
     _check(args)
     if not args.init.is_file():
@@ -234,7 +229,8 @@ def _run(args: argparse.Namespace) -> int:
         adam.load_state_dict(state["adam"])
     state_dir.mkdir(parents=True, exist_ok=True)
 
-    decision = _decision(init_card) if cfg.get("head") == "relocation" else {}
+    # The tuned model acts, and is saved, with its start's decision rule.
+    decision = relocation_rule(init_card) if cfg.get("head") == "relocation" else {}
 
     def card(iterations: int, ratio: float | None) -> dict[str, Any]:
         return {**decision, "training": init_card.get("training"),

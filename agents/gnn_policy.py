@@ -226,6 +226,13 @@ def read_gnn(path: str | Path) -> tuple[CoverageGNN, dict[str, Any]]:
     return net, card
 
 
+def relocation_rule(card: dict[str, Any]) -> dict[str, float]:
+    """A relocation card's decision rule, as :class:`RelocationPolicy` takes it: ``threshold``,
+    ``replan_period`` and ``radius`` (m, 1 where the card has none)."""
+    return {"threshold": float(card["threshold"]), "replan_period": float(card["replan_period"]),
+            "radius": float(card.get("radius", 1.0))}
+
+
 def load_gnn(path: str | Path, scenario: Scenario) -> GNNPolicy | RelocationPolicy:
     """The policy of a saved model for ``scenario`` (any number of robots).
 
@@ -242,8 +249,6 @@ def load_gnn(path: str | Path, scenario: Scenario) -> GNNPolicy | RelocationPoli
         if scenario.geodesic:
             raise ValueError(f"model {path} flies its robots straight to their targets: it "
                              "takes no scenario with obstacles or a non-convex area yet")
-        return RelocationPolicy(net, scenario, action_repeat=repeat,
-                                threshold=float(card["threshold"]),
-                                replan_period=float(card["replan_period"]),
-                                radius=float(card.get("radius", 1.0)), name=name)
+        return RelocationPolicy(net, scenario, action_repeat=repeat, **relocation_rule(card),
+                                name=name)
     return GNNPolicy(net, scenario, action_repeat=repeat, name=name)

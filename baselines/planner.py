@@ -162,8 +162,8 @@ class PlannerController(LocalController):
                          robots: np.ndarray | None = None) -> np.ndarray:
         """(N, K) relative gain of sending robot i alone to ``positions[i] + offsets[k]``, at top
         speed and then greedily, the rest of the team tracking greedily: 1 − (mean H_t over the
-        window) / (the same with no robot sent), on the model of the known future density (as
-        plans are scored). NaN where that point is outside the area (or outside free space), and
+        window) / (the same with no robot sent), on the model's density as plans are scored
+        (the known future, or the present one with ``known_future=False``). NaN where that point is outside the area (or outside free space), and
         for the robots not in ``robots`` (indices; default all: the cost is one simulated window
         per robot and point).
 
