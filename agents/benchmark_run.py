@@ -42,14 +42,19 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def observation_options(policy: Policy) -> dict[str, int]:
+def observation_options(policy: Policy) -> dict[str, int | bool]:
     """Env options for a policy that carries its ObservationLayout (a learned agent reads vectors of
     the layout it was trained on); analytic policies take the env's default observations."""
     layout = getattr(policy, "layout", None)
     if layout is None:
         return {}
-    options = {"n_neighbors": layout.n_neighbors, "risk_patch": layout.patch}
-    return {**options, "risk_map": layout.risk_map} if layout.risk_map else options
+    options: dict[str, int | bool] = {"n_neighbors": layout.n_neighbors,
+                                      "risk_patch": layout.patch}
+    if layout.risk_map:
+        options["risk_map"] = layout.risk_map
+    if layout.risk_rate:
+        options["risk_rate"] = True
+    return options
 
 
 def cell_policy(cell: Cell) -> Policy:

@@ -123,6 +123,7 @@ def _config(card: dict[str, Any]) -> dict[str, Any]:
         raise SystemExit(f"tocc finetune: models with risk_patch {card['risk_patch']} are not "
                          "supported (training episodes use the default observation)")
     config = {"neighbors": int(card["n_neighbors"]), "risk_map": int(card["risk_map"]),
+              "risk_rate": bool(card.get("risk_rate", False)),
               "hidden": int(card["hidden"]), "rounds": int(card["rounds"]),
               "repeat": int(card["action_repeat"]), "greedy_radius": card["greedy_radius"],
               "inputs": str(card.get("inputs", "side"))}

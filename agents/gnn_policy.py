@@ -185,7 +185,8 @@ def save_gnn(net: CoverageGNN, path: str | Path, *, action_repeat: int,
     path.parent.mkdir(parents=True, exist_ok=True)
     lay = net.layout
     card = {"format": GNN_FORMAT, "name": path.stem, "n_neighbors": lay.n_neighbors,
-            "risk_patch": lay.patch, "risk_map": lay.risk_map, "hidden": net.hidden,
+            "risk_patch": lay.patch, "risk_map": lay.risk_map,
+            **({"risk_rate": True} if lay.risk_rate else {}), "hidden": net.hidden,
             "rounds": net.rounds, "greedy_radius": net.greedy_radius, "inputs": net.inputs,
             "action_repeat": action_repeat, **(extra or {})}
     if isinstance(net, RelocationGNN):
@@ -207,7 +208,8 @@ def read_gnn(path: str | Path) -> tuple[CoverageGNN, dict[str, Any]]:
         raise ModelLoadError(f"could not load model {path}: {type(exc).__name__}: {exc}") from None
     try:
         layout = ObservationLayout(n_neighbors=int(card["n_neighbors"]),
-                                   patch=int(card["risk_patch"]), risk_map=int(card["risk_map"]))
+                                   patch=int(card["risk_patch"]), risk_map=int(card["risk_map"]),
+                                   risk_rate=bool(card.get("risk_rate", False)))
         radius = card.get("greedy_radius")
         head = card.get("head", "action")
         if head == "relocation":

@@ -73,7 +73,7 @@ FREE_ON_RESUME = ("out", "resume", "iterations", "workers", "no_progress", "comm
 # What runs recorded before these options existed did.
 _BEFORE_OPTION = {"inputs": "side", "finish_flights": False, "validation_worlds": 0,
                   "head": "action", "threshold": 0.01, "replan_period": 2.0, "label_robots": 8,
-                  "teacher_future": "known"}
+                  "teacher_future": "known", "risk_rate": False}
 
 
 def restore_arguments(args: argparse.Namespace, recorded: dict[str, Any],
@@ -107,6 +107,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="env steps per decision (5 × dt 0.01 s = every 0.05 s)")
     p.add_argument("--neighbors", type=int, default=6, help="K of the observation layout")
     p.add_argument("--risk-map", type=int, default=8, help="M of the M×M risk map entry")
+    p.add_argument("--risk-rate", action="store_true",
+                   help="observe the rate of change of each risk map block too (the "
+                   "observation layout's risk_rate entry: where the risk mass is going)")
     p.add_argument("--hidden", type=int, default=64)
     p.add_argument("--rounds", type=int, default=2, help="rounds of message passing")
     p.add_argument("--greedy-radius", type=float, default=1.0,
@@ -214,7 +217,8 @@ def training_world(index: int, seed: int, sizes: tuple[int, int], paper_fraction
 def _net(config: dict[str, Any], weights: dict[str, Any] | None):
     from agents.gnn import CoverageGNN, RelocationGNN
     from tocc_env.observation import ObservationLayout
-    layout = ObservationLayout(n_neighbors=config["neighbors"], risk_map=config["risk_map"])
+    layout = ObservationLayout(n_neighbors=config["neighbors"], risk_map=config["risk_map"],
+                               risk_rate=config.get("risk_rate", False))
     if config.get("head") == "relocation":
         net = RelocationGNN(layout, hidden=config["hidden"], rounds=config["rounds"],
                             inputs=config["inputs"])
@@ -246,10 +250,9 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
     from agents.gnn_policy import GNNPolicy
     from agents.trained_policy import CentroidVelocity
-    from tocc_env.parallel_env import TOCCParallelEnv
     torch.set_num_threads(1)
     cfg = job.config
-    env = TOCCParallelEnv(job.world, n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
+    env = env_for(job.world, cfg)
     expert = _teacher(cfg, env)
     learner = (GNNPolicy(_net(cfg, job.weights), env.scenario, action_repeat=cfg["repeat"])
                if job.weights is not None else None)
@@ -284,6 +287,13 @@ def rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return blocks, labels
 
 
+def env_for(world: Scenario | str, config: dict[str, Any]) -> Any:
+    """The ParallelEnv of ``world`` with the observation layout of the network ``config``."""
+    from tocc_env.parallel_env import TOCCParallelEnv
+    return TOCCParallelEnv(world, n_neighbors=config["neighbors"], risk_map=config["risk_map"],
+                           risk_rate=config.get("risk_rate", False))
+
+
 def _teacher(config: dict[str, Any], env: Any) -> Any:
     """The planner that labels an episode of ``env`` (its model's density per ``config``)."""
     from baselines import make_policy
@@ -295,11 +305,10 @@ def _relocation_rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
     import torch
 
     from agents.gnn_policy import RelocationPolicy
-    from tocc_env.parallel_env import TOCCParallelEnv
     from tocc_env.rollout import run_episode
     torch.set_num_threads(1)
     cfg = job.config
-    env = TOCCParallelEnv(job.world, n_neighbors=cfg["neighbors"], risk_map=cfg["risk_map"])
+    env = env_for(job.world, cfg)
     teacher = _teacher(cfg, env)
     rng = np.random.default_rng(job.rng_seed)
     blocks: list[np.ndarray] = []
@@ -327,7 +336,8 @@ def _relocation_rollout(job: Job) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 def _config(args: argparse.Namespace) -> dict[str, Any]:
-    return {"neighbors": args.neighbors, "risk_map": args.risk_map, "hidden": args.hidden,
+    return {"neighbors": args.neighbors, "risk_map": args.risk_map,
+            "risk_rate": args.risk_rate, "hidden": args.hidden,
             "rounds": args.rounds, "repeat": args.action_repeat, "inputs": args.inputs,
             "finish_flights": args.finish_flights, "head": args.head,
             "threshold": args.threshold, "replan_period": args.replan_period,
@@ -410,11 +420,10 @@ def episode_cost(world: Scenario | str, start: int, weights: dict[str, Any] | No
     import torch
 
     from baselines import make_policy
-    from tocc_env.parallel_env import TOCCParallelEnv
     from tocc_env.rollout import run_episode
     torch.set_num_threads(1)
-    env = TOCCParallelEnv(world, n_neighbors=config["neighbors"], risk_map=config["risk_map"])
-    policy = (make_policy("greedy", env.scenario) if weights is None else
+    env = env_for(world, config)
+    policy = (make_policy("greedy", env.scenario, layout=env.layout) if weights is None else
               _policy(config, _net(config, weights), env.scenario))
     return run_episode(env, policy, seed=start).mean_time_cost
 

@@ -170,7 +170,7 @@ class PlannerController(LocalController):
         A learner's teacher (``tocc imitate --head relocation``): the team's best single
         relocation every 2 s, taken when it gains ≥ 1 %, does about as well as the plans of whole
         teams (held out, 0.958× greedy on paper starts 1000–1009 against the planner's 0.947×,
-        and 0.989× against 0.992× on 8 randomized worlds of 2–32 robots).
+        and 0.992× as the planner's on 8 randomized worlds of 2–32 robots).
         """
         p = np.asarray(positions, dtype=float)
         offsets = np.asarray(offsets, dtype=float)

@@ -20,6 +20,9 @@ from agents.gnn_policy import load_gnn, read_gnn, save_gnn
 from agents.imitation import Decisions, fit, training_world, validation_ratios, validation_set
 from tocc_env.observation import ObservationLayout
 from tocc_env.parallel_env import TOCCParallelEnv
+from tocc_env.paths import LinearPath
+from tocc_env.risk import RiskObject
+from tocc_env.scenario import Scenario
 from tocc_env.scenarios import paper, randomized
 
 
@@ -85,6 +88,74 @@ def test_risk_map_refused_where_it_cannot_be_built():
         TOCCParallelEnv("paper", risk_map=4, sensing_radius=30.0)
     with pytest.raises(ValueError, match="risk_map"):
         ObservationLayout(risk_map=-1)
+
+
+def test_risk_rate_is_each_blocks_change_over_the_last_step():
+    mapped = TOCCParallelEnv("paper", risk_map=6)
+    rated = TOCCParallelEnv("paper", risk_map=6, risk_rate=True)
+    a, _ = mapped.reset(seed=4)
+    b, _ = rated.reset(seed=4)
+    entry = rated.layout.slices["risk_rate"]
+    assert rated.layout.size == mapped.layout.size + 36
+    assert all(np.all(b[agent][entry] == 0.0) for agent in b)   # no earlier look yet
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        act = {agent: rng.uniform(-1, 1, 2).astype(np.float32) for agent in a}
+        a, *_ = mapped.step(act)
+        b, *_ = rated.step(act)
+    sc, sim = rated.sim.scenario, rated.sim
+    now, before = sc.risk.grid(sim.time), sc.risk.grid(sim.time - sc.step_period)
+    scale = sc.side / max(sc.speeds) / sc.step_period
+    for i, agent in enumerate(a):
+        np.testing.assert_array_equal(b[agent][:mapped.layout.size], a[agent])
+        # Both looks at the present position, on the present peak: the field's change alone.
+        want = (_reference_map(sim.positions[i], sc.side, now, 6) * now.max()
+                - _reference_map(sim.positions[i], sc.side, before, 6) * before.max()
+                ) / now.max() * scale
+        np.testing.assert_allclose(b[agent][entry].reshape(6, 6), want, rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(sim.observations(), np.stack([b[agent] for agent in b]))
+
+
+@pytest.mark.parametrize("velocity", [(3.0, 0.0), (0.0, -3.0)])
+def test_risk_rate_shows_where_the_mass_goes(velocity):
+    # One bump moving at constant velocity, far from the walls: the blocks' mass moves with it
+    # and none is made or lost, so the rate's first moment points along the velocity.
+    bump = RiskObject(5.0, 8.0, LinearPath((50.0, 50.0), velocity, bounce=False))
+    sc = Scenario(name="one-bump", side=100.0, speeds=(10.0, 10.0), base_risk=0.01,
+                  objects=(bump,), initial_positions=((30.0, 30.0), (70.0, 70.0)),
+                  disturbance=0.0, dt=0.05, horizon=10.0, resolution=100)
+    env = TOCCParallelEnv(sc, risk_map=8, risk_rate=True)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = env.step({agent: np.zeros(2, dtype=np.float32) for agent in obs})
+    centres = env.layout.map_centres(sc.side)
+    for agent in obs:
+        rate = obs[agent][env.layout.slices["risk_rate"]].astype(float)
+        assert abs(rate.sum()) < 1e-3 * np.abs(rate).sum()
+        moment = rate @ centres
+        direction = np.array(velocity) / np.linalg.norm(velocity)
+        assert moment @ direction > 0.99 * np.linalg.norm(moment)
+
+
+def test_risk_rate_refused_where_it_cannot_be_built():
+    with pytest.raises(ValueError, match="risk_map > 0"):
+        ObservationLayout(risk_rate=True)
+    with pytest.raises(TypeError, match="risk_rate must be True or False"):
+        ObservationLayout(risk_map=4, risk_rate=1)
+    with pytest.raises(ValueError, match="risk_map"):
+        TOCCParallelEnv("paper", risk_map=4, risk_rate=True, sensing_radius=30.0)
+    layout, sc = ObservationLayout(risk_map=4, risk_rate=True), paper()
+    with pytest.raises(ValueError, match="previous density has shape"):
+        layout.rates(np.zeros((1, 2)), sc.side, sc.risk.grid(0.0), np.zeros((3, 3)), 0.01, 1.0)
+    env = TOCCParallelEnv("paper", risk_map=4, risk_rate=True)
+    env.reset(seed=0)
+    sim = env.sim
+    with pytest.raises(ValueError, match="needs previous_density"):
+        layout.build(positions=sim.positions, speeds=sc.speeds_array, side=sc.side,
+                     horizon=sc.horizon, time=0.0, centroids=sim.stats.centroid,
+                     prev_centroids=sim.stats.centroid, period=sc.step_period,
+                     mass=sim.stats.mass, cost=sim.stats.cost, adjacency=sim.stats.adjacency,
+                     dispatched=sim.dispatched, density=sim.density)
 
 
 def _team(n: int, seed: int = 3) -> tuple[TOCCParallelEnv, np.ndarray]:

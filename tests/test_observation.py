@@ -49,13 +49,15 @@ def test_every_entry_matches_the_state(scenario):
             assert patch[2, 2] == pytest.approx(density[iy, ix] / density.max(), rel=1e-5)
 
 
-def test_layout_slices_cover_the_vector_without_gaps():
-    layout = tocc_env.ObservationLayout(n_neighbors=4, patch=3)
+@pytest.mark.parametrize("options, extra", [({"patch": 3}, 9),
+                                            ({"patch": 3, "risk_map": 2, "risk_rate": True}, 17)])
+def test_layout_slices_cover_the_vector_without_gaps(options, extra):
+    layout = tocc_env.ObservationLayout(n_neighbors=4, **options)
     stops = 0
     for sl in layout.slices.values():
         assert sl.start == stops
         stops = sl.stop
-    assert stops == layout.size == 27 + 9
+    assert stops == layout.size == 27 + extra
 
 
 def test_bad_layout_options():

@@ -166,6 +166,32 @@ def test_imitate_labels_with_the_teacher_it_is_given(tmp_path):
     assert _BEFORE_OPTION["teacher_future"] == "known"
 
 
+def test_imitate_with_the_risk_rate_trains_a_model_that_reads_it(tmp_path):
+    """``--risk-rate`` reaches the recorded observations, the card and the loaded policy's env
+    options; runs recorded before the option existed resume without it."""
+    from agents.cli import main
+    from agents.imitation import _BEFORE_OPTION
+    out = tmp_path / "rated"
+    assert main(TINY + ["--iterations", "1", "--risk-rate", "--out", str(out)]) == 0
+    assert json.loads((out / "progress.json").read_text())["arguments"]["risk_rate"] is True
+    layout = ObservationLayout(n_neighbors=3, risk_map=2, risk_rate=True)
+    assert np.load(out / "data" / "iter_0.npz")["obs"].shape[1] == layout.size
+    net, card = read_gnn(out / "model.pt")
+    assert card["risk_rate"] is True and net.layout == layout
+    sc = randomized(4, n_robots=3, horizon=0.5)
+    policy = load_gnn(out / "model.pt", sc)
+    assert observation_options(policy)["risk_rate"] is True
+    env = TOCCParallelEnv(sc, **observation_options(policy))
+    obs, _ = env.reset(seed=0)
+    while env.agents:
+        obs, *_ = env.step(policy(obs))
+    assert _BEFORE_OPTION["risk_rate"] is False
+    plain, _ = TOCCParallelEnv(sc, n_neighbors=3, risk_map=2).reset(seed=0)
+    with pytest.raises(ValueError, match=r"reads observations of 31 entries .*risk_rate=True.*"
+                                         r"shape \(3, 27\).*observation_options"):
+        policy(plain)
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--risk-map", "0"], "it needs --risk-map ≥ 1"),
     (["--finish-flights"], "--finish-flights is for --head action"),

@@ -62,7 +62,8 @@ class CoverageEnv(SimShell, gym.Env):
 
     ## Arguments
     ``gymnasium.make("tocc_env/Coverage-v0", scenario="paper", render_mode=None,
-    reward_scale=1e4, n_neighbors=4, risk_patch=0, risk_map=0, **overrides)``; overrides are scenario fields.
+    reward_scale=1e4, n_neighbors=4, risk_patch=0, risk_map=0, risk_rate=False, **overrides)``;
+    overrides are scenario fields.
 
     ## Version History
     - v0: initial release.
@@ -73,14 +74,14 @@ class CoverageEnv(SimShell, gym.Env):
     def __init__(self, scenario: str | Scenario | RandomizedFamily = "paper",
                  render_mode: str | None = None, *, reward_scale: float = 1e4,
                  n_neighbors: int = 4, risk_patch: int = 0, risk_map: int = 0,
-                 **overrides: Any):
+                 risk_rate: bool = False, **overrides: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; allowed: "
                              f"{self.metadata['render_modes']} or None")
         self.render_mode = render_mode
         self.sim = CoverageSim(resolve_scenario(scenario, overrides), reward="team",
                                reward_scale=reward_scale, n_neighbors=n_neighbors,
-                               risk_patch=risk_patch, risk_map=risk_map)
+                               risk_patch=risk_patch, risk_map=risk_map, risk_rate=risk_rate)
         n, d = self.sim.n, self.sim.layout.size
         self._bound = 1.0 if self.sim.scenario.saturate else np.inf
         self.action_space = spaces.Box(-self._bound, self._bound, (n, 2), np.float32)

@@ -138,12 +138,25 @@ class ObservationLayout:
                                  window of side 2·side centred on p_i (so all of Q is always in
                                  it, whoever's cell it is), zero outside Q, / max ψ; row-major,
                                  rows along y
+    ``risk_rate``          M²    optional (``risk_rate=True``, with a risk map): how fast each
+                                 block's mean ψ changes, (mean ψ(t) − mean ψ(t−Δ)) / Δ over the
+                                 last env step Δ at the robot's present blocks, / max ψ(t),
+                                 × side / max_j v_j (the change while the fastest robot crosses
+                                 the area); 0 before the first step
     =====================  ====  =============================================================
 
     The risk map is what a robot needs to judge a *better basin* beyond its own cell (issue 11):
     where the risk mass lies across the whole area, coarsely. The block means are exact
     integrals of the piecewise-constant grid ψ (a bilinear read of its summed-area table), so
     they vary continuously as the robot moves. Range-limited robots have no risk map yet.
+
+    The risk rate is where that mass is *going*: a basin worth flying to may only be worth it
+    once the objects have moved, and the present map alone does not say which way they move. A
+    team that reads ψ at every step has it (two looks one step apart); it is no forecast of the
+    objects' paths. The planner's single relocations scored on a constant-velocity
+    extrapolation of the objects from two looks 0.5 s apart do about as well as on the known
+    future (held out on 8 randomized worlds × 2 starts, 0.991× greedy against 0.992×, and
+    0.998× on the present density frozen).
 
     Range-limited robots (a scenario with ``sensing_radius`` R or ``comm_radius`` r, see
     :mod:`tocc_env.sensing`) observe only what they sense and hear: the *own cell* above is then
@@ -167,16 +180,23 @@ class ObservationLayout:
     patch: int = 0
     heading: bool = False
     risk_map: int = 0
+    risk_rate: bool = False
     slices: dict[str, slice] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         positive_int(self.n_neighbors, "n_neighbors", minimum=0)
         positive_int(self.patch, "risk_patch", minimum=0)
         positive_int(self.risk_map, "risk_map", minimum=0)
+        if not isinstance(self.risk_rate, bool):
+            raise TypeError(f"risk_rate must be True or False, got {self.risk_rate!r}")
+        if self.risk_rate and not self.risk_map:
+            raise ValueError("risk_rate=True is the rate of the risk map's blocks: it needs "
+                             "risk_map > 0")
         sizes = [("speed", 1), ("position", 2), ("centroid_offset", 2), ("centroid_velocity", 2),
                  ("mass_share", 1), ("cost_share", 1), ("neighbors", 4 * self.n_neighbors),
                  ("elapsed", 1), ("dispatched", 1), ("heading", 2 if self.heading else 0),
-                 ("risk_patch", self.patch * self.patch), ("risk_map", self.risk_map ** 2)]
+                 ("risk_patch", self.patch * self.patch), ("risk_map", self.risk_map ** 2),
+                 ("risk_rate", self.risk_map ** 2 if self.risk_rate else 0)]
         slices, start = {}, 0
         for name, size in sizes:
             slices[name] = slice(start, start + size)
@@ -185,21 +205,23 @@ class ObservationLayout:
 
     @property
     def size(self) -> int:
-        return self.slices["risk_map"].stop
+        return self.slices["risk_rate"].stop
 
     def build(self, *, positions: np.ndarray, speeds: np.ndarray, side: float, horizon: float,
               time: float, centroids: np.ndarray, prev_centroids: np.ndarray, period: float,
               mass: np.ndarray, cost: np.ndarray, adjacency: np.ndarray, dispatched: np.ndarray,
               density: np.ndarray | None = None, labels: np.ndarray | None = None,
               out: np.ndarray | None = None, headings: np.ndarray | None = None,
-              limited: tuple | None = None) -> np.ndarray:
+              limited: tuple | None = None, previous_density: np.ndarray | None = None
+              ) -> np.ndarray:
         """The (N, size) float32 observations of the whole team.
 
-        ``headings`` (N,) rad fill the ``heading`` entry. ``limited`` = (``LimitedCells``,
-        sensing radius, communication radius (``None``: unlimited), the (N,) active robots)
-        switches to range-limited observations: the cell arrays
-        given are then the limited cells', and the shares and the risk patch are normalized and
-        masked as the class docstring says.
+        ``headings`` (N,) rad fill the ``heading`` entry; ``previous_density`` (ψ one ``period``
+        earlier, or ``density`` itself before the first step) the ``risk_rate`` entry.
+        ``limited`` = (``LimitedCells``, sensing radius, communication radius (``None``:
+        unlimited), the (N,) active robots) switches to range-limited observations: the cell
+        arrays given are then the limited cells', and the shares and the risk patch are
+        normalized and masked as the class docstring says.
         """
         n = len(positions)
         obs = np.empty((n, self.size), dtype=np.float32) if out is None else out
@@ -218,6 +240,13 @@ class ObservationLayout:
                                                              own=own, top=top)
         if self.risk_map:
             obs[:, self.slices["risk_map"]] = self.maps(positions, side, density)
+        if self.risk_rate:
+            if previous_density is None:
+                raise ValueError("a layout with risk_rate=True needs previous_density= (ψ one "
+                                 "period earlier, or density itself before the first step)")
+            obs[:, self.slices["risk_rate"]] = self.rates(positions, side, density,
+                                                          previous_density, period,
+                                                          float(np.max(speeds)))
         if self.heading:
             if headings is None:
                 raise ValueError("a layout with heading=True needs headings= (N,), rad")
@@ -328,13 +357,35 @@ class ObservationLayout:
         """The ``risk_map`` entries: (…, N, M²) float32 from positions (…, N, 2) and ψ (…, n, n);
         a leading world axis is allowed on both."""
         pos = np.asarray(positions, dtype=float)
-        dens = np.asarray(density, dtype=float)
+        return self._maps(pos, side, np.asarray(density, dtype=float), np.float32)
+
+    def _maps(self, pos: np.ndarray, side: float, dens: np.ndarray, dtype: type) -> np.ndarray:
         lead, n, res = pos.shape[:-2], pos.shape[-2], dens.shape[-1]
-        out = np.empty(lead + (n, self.risk_map ** 2), dtype=np.float32)
+        out = np.empty(lead + (n, self.risk_map ** 2), dtype=dtype)
         _risk_maps(np.ascontiguousarray(pos.reshape(-1, n, 2)), float(side),
                    np.ascontiguousarray(dens.reshape(-1, res, res)), self.risk_map,
                    out.reshape(-1, n, self.risk_map ** 2))
         return out
+
+    def rates(self, positions: np.ndarray, side: float, density: np.ndarray,
+              previous: np.ndarray, period: float, top_speed: float) -> np.ndarray:
+        """The ``risk_rate`` entries: (…, N, M²) float32 from positions (…, N, 2), ψ now and
+        ``period`` s earlier (…, n, n), and the team's top speed max_j v_j; both maps are read
+        at the present positions, so the entry is the field's change, not the robot's motion."""
+        pos = np.asarray(positions, dtype=float)
+        now, before = np.asarray(density, dtype=float), np.asarray(previous, dtype=float)
+        if now.shape != before.shape:
+            raise ValueError(f"previous density has shape {before.shape}, density {now.shape}")
+        if not (period > 0 and top_speed > 0):
+            raise ValueError(f"period and top_speed must be > 0, got {period!r}, {top_speed!r}")
+        # In float64: one step's change is ~1e-3 of a block, where float32 keeps 4 digits.
+        top_now = now.max(axis=(-2, -1))[..., None, None]
+        top_before = before.max(axis=(-2, -1))[..., None, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            change = (self._maps(pos, side, now, np.float64)
+                      - self._maps(pos, side, before, np.float64) * (top_before / top_now))
+            rate = np.where(top_now > 0, change * (side / top_speed / period), 0.0)
+        return rate.astype(np.float32)
 
     def map_centres(self, side: float) -> np.ndarray:
         """(M², 2) offsets from p_i of the centres of the ``risk_map`` blocks, in the entry's

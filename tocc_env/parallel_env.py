@@ -81,7 +81,8 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     nearest Voronoi neighbours (relative position, speed ratio, mask), elapsed fraction, the
     dispatched flag, optionally a P×P egocentric risk patch masked to the own cell
     (``risk_patch=P``), and optionally a coarse M×M egocentric map of ψ over the whole area
-    (``risk_map=M``). ``env.layout.unpack(obs, ...)`` decodes it to SI units.
+    (``risk_map=M``) with the rate at which each of its blocks changes (``risk_rate=True``).
+    ``env.layout.unpack(obs, ...)`` decodes it to SI units.
 
     ## Rewards (``reward=``, divided by ``reward_scale``, default 1e4)
     - ``"team"`` (default): every robot gets −H_t.
@@ -149,7 +150,7 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
 
     ## Arguments
     ``tocc_env.parallel_env(scenario="paper", render_mode=None, *, reward="team",
-    reward_scale=1e4, n_neighbors=4, risk_patch=0, risk_map=0, **overrides)``; ``overrides`` are scenario
+    reward_scale=1e4, n_neighbors=4, risk_patch=0, risk_map=0, risk_rate=False, **overrides)``; ``overrides`` are scenario
     fields (``dt=0.05``, ``speeds=[10.0] * 8`` …).
 
     ## Version History
@@ -162,14 +163,14 @@ class TOCCParallelEnv(SimShell, ParallelEnv):
     def __init__(self, scenario: str | Scenario | RandomizedFamily = "paper",
                  render_mode: str | None = None, *, reward: str = "team", reward_scale: float = 1e4,
                  n_neighbors: int = 4, risk_patch: int = 0, risk_map: int = 0,
-                 **overrides: Any):
+                 risk_rate: bool = False, **overrides: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; allowed: "
                              f"{self.metadata['render_modes']} or None")
         self.render_mode = render_mode
         self.sim = CoverageSim(resolve_scenario(scenario, overrides), reward=reward,
                                reward_scale=reward_scale, n_neighbors=n_neighbors,
-                               risk_patch=risk_patch, risk_map=risk_map)
+                               risk_patch=risk_patch, risk_map=risk_map, risk_rate=risk_rate)
         self.layout = self.sim.layout
         n = self.sim.n
         self.possible_agents = agent_names(n)

@@ -127,9 +127,9 @@ class CoverageSim:
 
     def __init__(self, scenario: Scenario | RandomizedFamily, *, reward: str = "team",
                  reward_scale: float = 1e4, n_neighbors: int = 4, risk_patch: int = 0,
-                 risk_map: int = 0):
+                 risk_map: int = 0, risk_rate: bool = False):
         self.family, self.scenario, self.reward_scale, self.layout = configure(
-            scenario, reward, reward_scale, n_neighbors, risk_patch, risk_map)
+            scenario, reward, reward_scale, n_neighbors, risk_patch, risk_map, risk_rate)
         self.reward = reward
         self.n = self.scenario.n_robots
         self.positions = np.zeros((self.n, 2))
@@ -264,6 +264,10 @@ class CoverageSim:
                                                                  self.density, labels)
         if layout.risk_map:
             obs[:, layout.slices["risk_map"]] = layout.maps(self.positions, sc.side, self.density)
+        if layout.risk_rate:
+            obs[:, layout.slices["risk_rate"]] = layout.rates(
+                self.positions, sc.side, self.density, self.previous_density(), sc.step_period,
+                float(self._speeds.max()))
         if self.team is not None and self.team.unicycle:
             obs[:, layout.slices["heading"]] = layout.headings(self.team.headings)
         return obs
@@ -403,7 +407,16 @@ class CoverageSim:
             labels=self.stats.labels, out=out,
             limited=None if self.limited is None else (self.limited, sc.sensing_radius,
                                                        sc.comm_radius, self._limited_active()),
-            headings=None if self.team is None else self.team.headings)
+            headings=None if self.team is None else self.team.headings,
+            previous_density=self.previous_density() if self.layout.risk_rate else None)
+
+    def previous_density(self) -> np.ndarray:
+        """ψ one env step ago (the ``risk_rate`` entry's earlier look): the scenario's field is
+        a function of time, so it is computed again rather than kept; before the first step
+        ψ now."""
+        if self.steps == 0:
+            return self.density
+        return self.scenario.risk.grid(self.time - self.scenario.step_period)
 
     def rewards(self) -> np.ndarray:
         return reward_values(self.reward, self.reward_scale, self.time_cost, self.stats.cost,
@@ -515,7 +528,7 @@ def _range(radius: float | None) -> float:
 
 
 def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: float,
-              n_neighbors: int, risk_patch: int, risk_map: int = 0
+              n_neighbors: int, risk_patch: int, risk_map: int = 0, risk_rate: bool = False
               ) -> tuple[RandomizedFamily | None, Scenario, float, ObservationLayout]:
     """Check a sim's options: (the family or ``None``, the first world, the reward scale, the
     observation layout)."""
@@ -534,7 +547,8 @@ def configure(scenario: Scenario | RandomizedFamily, reward: str, reward_scale: 
                          "fields sensing_radius / comm_radius): use risk_map=0")
     return (family, first, positive_float(reward_scale, "reward_scale"),
             ObservationLayout(n_neighbors=n_neighbors, patch=risk_patch,
-                              heading=first.dynamics == "unicycle", risk_map=risk_map))
+                              heading=first.dynamics == "unicycle", risk_map=risk_map,
+                              risk_rate=risk_rate))
 
 
 def draw_world(spec: Scenario | RandomizedFamily, rng: np.random.Generator,
