@@ -158,6 +158,29 @@ def test_risk_rate_refused_where_it_cannot_be_built():
                      dispatched=sim.dispatched, density=sim.density)
 
 
+def test_a_controller_refuses_observations_of_another_layout():
+    from baselines import make_policy
+    env = TOCCParallelEnv("paper", n_neighbors=6, risk_map=4)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"'greedy' reads observations of 27 entries .*got "
+                                         r"\(51,\): build it with layout=env.layout"):
+        make_policy("greedy", env.scenario)(obs)
+    make_policy("greedy", env.scenario, layout=env.layout)(obs)
+
+
+def test_validation_greedy_is_the_benchmarks_greedy():
+    # tocc imitate scores greedy in the learner's env (6 neighbours, a risk map): it must act
+    # as greedy does in the default env, to the bit.
+    from agents.imitation import episode_cost
+    from baselines import make_policy
+    from tocc_env.rollout import run_episode
+    world = randomized(21, n_robots=16, horizon=2.0)
+    plain = TOCCParallelEnv(world)
+    want = run_episode(plain, make_policy("greedy", world), seed=3).mean_time_cost
+    got = episode_cost(world, 3, None, {"neighbors": 6, "risk_map": 8, "risk_rate": True})
+    assert got == want
+
+
 def _team(n: int, seed: int = 3) -> tuple[TOCCParallelEnv, np.ndarray]:
     env = TOCCParallelEnv(randomized(seed, n_robots=n), n_neighbors=6, risk_map=4)
     obs, _ = env.reset(seed=seed)
