@@ -83,11 +83,9 @@ class TrainedPolicy:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (N, 2) float32 for the team's observation block (N, D)."""
         if obs.ndim != 2 or obs.shape[1] != self.layout.size:
-            lay = self.layout
             raise ValueError(
-                f"{self.name} reads observations of {lay.size} entries (n_neighbors="
-                f"{lay.n_neighbors}, risk_patch={lay.patch}, risk_map={lay.risk_map}, "
-                f"risk_rate={lay.risk_rate}), got a block of shape {obs.shape}: build the env "
+                f"{self.name} reads observations of {self.layout.size} entries (its layout: "
+                f"{self.layout.describe()}), got a block of shape {obs.shape}: build the env "
                 f"with agents.benchmark_run.observation_options(policy)")
         actions = self._act(self._centroid_velocity(obs))
         return np.clip(actions, -1.0, 1.0).astype(np.float32)

@@ -91,9 +91,8 @@ class LocalController:
         if rows.ndim != 2 or rows.shape[1] != self.layout.size:
             # Read with another layout the entries after the first ones shift, silently.
             raise ValueError(f"policy {self.name!r} reads observations of {self.layout.size} "
-                             f"entries (its layout: n_neighbors={self.layout.n_neighbors}, "
-                             f"risk_patch={self.layout.patch}, risk_map={self.layout.risk_map}), "
-                             f"got {rows.shape[1:]}: build it with layout=env.layout")
+                             f"entries (its layout: {self.layout.describe()}), got "
+                             f"{rows.shape[1:]}: build it with layout=env.layout")
         block = np.full((len(self._agents), rows.shape[1]), np.nan)
         block[[self._agents.index(a) for a in present]] = rows
         sc = self.scenario

@@ -207,6 +207,12 @@ class ObservationLayout:
     def size(self) -> int:
         return self.slices["risk_rate"].stop
 
+    def describe(self) -> str:
+        """The options that set the layout's entries, as its constructor takes them (for the
+        messages that refuse observations of another layout)."""
+        return (f"n_neighbors={self.n_neighbors}, patch={self.patch}, heading={self.heading}, "
+                f"risk_map={self.risk_map}, risk_rate={self.risk_rate}")
+
     def build(self, *, positions: np.ndarray, speeds: np.ndarray, side: float, horizon: float,
               time: float, centroids: np.ndarray, prev_centroids: np.ndarray, period: float,
               mass: np.ndarray, cost: np.ndarray, adjacency: np.ndarray, dispatched: np.ndarray,
