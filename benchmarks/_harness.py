@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -41,9 +42,10 @@ def timed_interleaved(steps: dict[str, Callable[[], None]], seconds: float, repe
     return {name: (statistics.median(s), min(s)) for name, s in samples.items()}
 
 
-def parallel_env_step(sc: Scenario) -> Callable[[], None]:
-    """One ``ParallelEnv.step`` per call (fixed actions), resetting at the horizon."""
-    env = tocc_env.parallel_env(sc)
+def parallel_env_step(sc: Scenario, **options: Any) -> Callable[[], None]:
+    """One ``ParallelEnv.step`` per call (fixed actions), resetting at the horizon; ``options``
+    are the env's (``risk_map=8``, ...)."""
+    env = tocc_env.parallel_env(sc, **options)
     env.reset(seed=0)
     actions = {a: np.array([0.3, -0.2], np.float32) for a in env.possible_agents}
 

@@ -47,6 +47,9 @@ def main() -> None:
         "partition kernel": lambda: partition(pos, speeds, dens, sc.side),
         "risk density on the grid": lambda: sc.risk.grid(3.0, out=dens),
         "ParallelEnv.step (dict API)": parallel_env_step(sc),
+        "ParallelEnv.step, 8 × 8 risk map": parallel_env_step(sc, risk_map=8),
+        "ParallelEnv.step, risk map and its rate": parallel_env_step(sc, risk_map=8,
+                                                                     risk_rate=True),
         "Gymnasium env step (make, wrappers)": gym_env_step(sc),
     }, args.seconds, args.repeats)
     numpy_ref, numpy_best = times["numpy broadcasting partition (reference)"]

@@ -158,6 +158,26 @@ def test_risk_rate_refused_where_it_cannot_be_built():
                      dispatched=sim.dispatched, density=sim.density)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 9), m=st.sampled_from([2, 5, 8]),
+       rate=st.booleans(), t=st.floats(0.0, 60.0))
+def test_the_env_writes_risk_entries_as_maps_and_rates_give_them(seed, n, m, rate, t):
+    # fill_risk (the env's per-step path) shares one float64 map of ψ now between both entries:
+    # it must be the public maps() and rates() to the bit, positions outside Q included.
+    rng = np.random.default_rng(seed)
+    sc = paper()
+    layout = ObservationLayout(risk_map=m, risk_rate=rate)
+    pos = rng.uniform(-0.2 * sc.side, 1.2 * sc.side, (n, 2))
+    now, before = sc.risk.grid(t + sc.step_period), sc.risk.grid(t)
+    obs = np.full((n, layout.size), np.nan, dtype=np.float32)
+    layout.fill_risk(obs, pos, sc.side, now, before, sc.step_period, 2.5)
+    assert np.array_equal(obs[:, layout.slices["risk_map"]], layout.maps(pos, sc.side, now))
+    if rate:
+        assert np.array_equal(obs[:, layout.slices["risk_rate"]],
+                              layout.rates(pos, sc.side, now, before, sc.step_period, 2.5))
+    assert np.isnan(obs[:, :layout.slices["risk_map"].start]).all()   # nothing else written
+
+
 def test_a_controller_refuses_observations_of_another_layout():
     from baselines import make_policy
     env = TOCCParallelEnv("paper", n_neighbors=6, risk_map=4)

@@ -244,15 +244,8 @@ class ObservationLayout:
         if self.patch:
             obs[:, self.slices["risk_patch"]] = self.patches(positions, side, density, labels,
                                                              own=own, top=top)
-        if self.risk_map:
-            obs[:, self.slices["risk_map"]] = self.maps(positions, side, density)
-        if self.risk_rate:
-            if previous_density is None:
-                raise ValueError("a layout with risk_rate=True needs previous_density= (ψ one "
-                                 "period earlier, or density itself before the first step)")
-            obs[:, self.slices["risk_rate"]] = self.rates(positions, side, density,
-                                                          previous_density, period,
-                                                          float(np.max(speeds)))
+        self.fill_risk(obs, positions, side, density, previous_density, period,
+                       float(np.max(speeds)))
         if self.heading:
             if headings is None:
                 raise ValueError("a layout with heading=True needs headings= (N,), rad")
@@ -373,13 +366,39 @@ class ObservationLayout:
                    out.reshape(-1, n, self.risk_map ** 2))
         return out
 
+    def fill_risk(self, obs: np.ndarray, positions: np.ndarray, side: float,
+                  density: np.ndarray | None, previous_density: np.ndarray | None,
+                  period: float, top_speed: float) -> None:
+        """Write the ``risk_map`` and ``risk_rate`` entries of the layout (none, one or both)
+        into ``obs`` (…, N, size), bit for bit as :meth:`maps` and :meth:`rates` give them."""
+        if not self.risk_map:
+            return
+        pos = np.asarray(positions, dtype=float)
+        now = np.asarray(density, dtype=float)
+        # One float64 map of ψ now serves both entries: the kernel rounds to float32 only on
+        # storing, as this assignment does.
+        present = self._maps(pos, side, now, np.float64)
+        obs[..., self.slices["risk_map"]] = present
+        if self.risk_rate:
+            if previous_density is None:
+                raise ValueError("a layout with risk_rate=True needs previous_density= (ψ one "
+                                 "period earlier, or density itself before the first step)")
+            obs[..., self.slices["risk_rate"]] = self._rates(pos, side, now, present,
+                                                             previous_density, period, top_speed)
+
     def rates(self, positions: np.ndarray, side: float, density: np.ndarray,
               previous: np.ndarray, period: float, top_speed: float) -> np.ndarray:
         """The ``risk_rate`` entries: (…, N, M²) float32 from positions (…, N, 2), ψ now and
         ``period`` s earlier (…, n, n), and the team's top speed max_j v_j; both maps are read
         at the present positions, so the entry is the field's change, not the robot's motion."""
         pos = np.asarray(positions, dtype=float)
-        now, before = np.asarray(density, dtype=float), np.asarray(previous, dtype=float)
+        now = np.asarray(density, dtype=float)
+        return self._rates(pos, side, now, self._maps(pos, side, now, np.float64), previous,
+                           period, top_speed)
+
+    def _rates(self, pos: np.ndarray, side: float, now: np.ndarray, present: np.ndarray,
+               previous: np.ndarray, period: float, top_speed: float) -> np.ndarray:
+        before = np.asarray(previous, dtype=float)
         if now.shape != before.shape:
             raise ValueError(f"previous density has shape {before.shape}, density {now.shape}")
         if not (period > 0 and top_speed > 0):
@@ -388,8 +407,7 @@ class ObservationLayout:
         top_now = now.max(axis=(-2, -1))[..., None, None]
         top_before = before.max(axis=(-2, -1))[..., None, None]
         with np.errstate(invalid="ignore", divide="ignore"):
-            change = (self._maps(pos, side, now, np.float64)
-                      - self._maps(pos, side, before, np.float64) * (top_before / top_now))
+            change = present - self._maps(pos, side, before, np.float64) * (top_before / top_now)
             rate = np.where(top_now > 0, change * (side / top_speed / period), 0.0)
         return rate.astype(np.float32)
 

@@ -262,12 +262,9 @@ class CoverageSim:
         if layout.patch:
             obs[:, layout.slices["risk_patch"]] = layout.patches(self.positions, sc.side,
                                                                  self.density, labels)
-        if layout.risk_map:
-            obs[:, layout.slices["risk_map"]] = layout.maps(self.positions, sc.side, self.density)
-        if layout.risk_rate:
-            obs[:, layout.slices["risk_rate"]] = layout.rates(
-                self.positions, sc.side, self.density, self.previous_density(), sc.step_period,
-                float(self._speeds.max()))
+        layout.fill_risk(obs, self.positions, sc.side, self.density,
+                         self.previous_density() if layout.risk_rate else None, sc.step_period,
+                         float(self._speeds.max()))
         if self.team is not None and self.team.unicycle:
             obs[:, layout.slices["heading"]] = layout.headings(self.team.headings)
         return obs
