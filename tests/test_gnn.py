@@ -150,6 +150,9 @@ def test_risk_rate_refused_where_it_cannot_be_built():
     env = TOCCParallelEnv("paper", risk_map=4, risk_rate=True)
     env.reset(seed=0)
     sim = env.sim
+    with pytest.raises(ValueError, match="needs density="):
+        layout.fill_risk(np.zeros((1, layout.size), np.float32), np.zeros((1, 2)), sc.side,
+                         None, None, 0.01, 1.0)
     with pytest.raises(ValueError, match="needs previous_density"):
         layout.build(positions=sim.positions, speeds=sc.speeds_array, side=sc.side,
                      horizon=sc.horizon, time=0.0, centroids=sim.stats.centroid,

@@ -373,6 +373,8 @@ class ObservationLayout:
         into ``obs`` (…, N, size), bit for bit as :meth:`maps` and :meth:`rates` give them."""
         if not self.risk_map:
             return
+        if density is None:
+            raise ValueError("a layout with risk_map > 0 needs density= (ψ on the grid, n × n)")
         pos = np.asarray(positions, dtype=float)
         now = np.asarray(density, dtype=float)
         # One float64 map of ψ now serves both entries: the kernel rounds to float32 only on
