@@ -151,8 +151,8 @@ def test_risk_rate_refused_where_it_cannot_be_built():
     env.reset(seed=0)
     sim = env.sim
     with pytest.raises(ValueError, match="needs density="):
-        layout.fill_risk(np.zeros((1, layout.size), np.float32), np.zeros((1, 2)), sc.side,
-                         None, None, 0.01, 1.0)
+        layout.fill_risk(np.zeros((1, layout.size), np.float32), np.zeros((1, 2)), np.ones(1),
+                         sc.side, None, None, 0.01)
     with pytest.raises(ValueError, match="needs previous_density"):
         layout.build(positions=sim.positions, speeds=sc.speeds_array, side=sc.side,
                      horizon=sc.horizon, time=0.0, centroids=sim.stats.centroid,
@@ -172,8 +172,9 @@ def test_the_env_writes_risk_entries_as_maps_and_rates_give_them(seed, n, m, rat
     layout = ObservationLayout(risk_map=m, risk_rate=rate)
     pos = rng.uniform(-0.2 * sc.side, 1.2 * sc.side, (n, 2))
     now, before = sc.risk.grid(t + sc.step_period), sc.risk.grid(t)
+    speeds = np.append(rng.uniform(0.5, 2.5, n - 1), 2.5)   # the rate's top speed: 2.5
     obs = np.full((n, layout.size), np.nan, dtype=np.float32)
-    layout.fill_risk(obs, pos, sc.side, now, before, sc.step_period, 2.5)
+    layout.fill_risk(obs, pos, speeds, sc.side, now, before, sc.step_period)
     assert np.array_equal(obs[:, layout.slices["risk_map"]], layout.maps(pos, sc.side, now))
     if rate:
         assert np.array_equal(obs[:, layout.slices["risk_rate"]],

@@ -244,8 +244,7 @@ class ObservationLayout:
         if self.patch:
             obs[:, self.slices["risk_patch"]] = self.patches(positions, side, density, labels,
                                                              own=own, top=top)
-        self.fill_risk(obs, positions, side, density, previous_density, period,
-                       float(np.max(speeds)))
+        self.fill_risk(obs, positions, speeds, side, density, previous_density, period)
         if self.heading:
             if headings is None:
                 raise ValueError("a layout with heading=True needs headings= (N,), rad")
@@ -366,11 +365,12 @@ class ObservationLayout:
                    out.reshape(-1, n, self.risk_map ** 2))
         return out
 
-    def fill_risk(self, obs: np.ndarray, positions: np.ndarray, side: float,
-                  density: np.ndarray | None, previous_density: np.ndarray | None,
-                  period: float, top_speed: float) -> None:
+    def fill_risk(self, obs: np.ndarray, positions: np.ndarray, speeds: np.ndarray,
+                  side: float, density: np.ndarray | None,
+                  previous_density: np.ndarray | None, period: float) -> None:
         """Write the ``risk_map`` and ``risk_rate`` entries of the layout (none, one or both)
-        into ``obs`` (…, N, size), bit for bit as :meth:`maps` and :meth:`rates` give them."""
+        into ``obs`` (…, N, size), bit for bit as :meth:`maps` and :meth:`rates` give them
+        (the rate's top speed is max ``speeds``)."""
         if not self.risk_map:
             return
         if density is None:
@@ -386,7 +386,8 @@ class ObservationLayout:
                 raise ValueError("a layout with risk_rate=True needs previous_density= (ψ one "
                                  "period earlier, or density itself before the first step)")
             obs[..., self.slices["risk_rate"]] = self._rates(pos, side, now, present,
-                                                             previous_density, period, top_speed)
+                                                             previous_density, period,
+                                                             float(np.max(speeds)))
 
     def rates(self, positions: np.ndarray, side: float, density: np.ndarray,
               previous: np.ndarray, period: float, top_speed: float) -> np.ndarray:

@@ -262,9 +262,8 @@ class CoverageSim:
         if layout.patch:
             obs[:, layout.slices["risk_patch"]] = layout.patches(self.positions, sc.side,
                                                                  self.density, labels)
-        layout.fill_risk(obs, self.positions, sc.side, self.density,
-                         self.previous_density() if layout.risk_rate else None, sc.step_period,
-                         float(self._speeds.max()))
+        layout.fill_risk(obs, self.positions, self._speeds, sc.side, self.density,
+                         self.previous_density() if layout.risk_rate else None, sc.step_period)
         if self.team is not None and self.team.unicycle:
             obs[:, layout.slices["heading"]] = layout.headings(self.team.headings)
         return obs
